@@ -1,0 +1,3 @@
+from toporig_cli.cli.app import main
+
+main()

@@ -1,0 +1,80 @@
+"""The root Typer app. The only place that turns library errors into messages and exit codes."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+import typer
+
+from toporig_cli import __version__
+from toporig_cli.cli.common import console_err
+from toporig_cli.errors import ToporigError
+
+app = typer.Typer(
+    name="toporig",
+    help="Facial auto-rigging for any head: 45 learned FACS blendshapes, rigid gaze and an "
+    "inner mouth, written as glTF morph targets. Topology, UVs and materials are untouched.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _command_modules() -> list[str]:
+    """Every module of ``toporig_cli.cli`` but this one and ``common`` holds commands; each
+    registers them on ``app`` when imported."""
+    import pkgutil
+
+    from toporig_cli import cli
+
+    return sorted(m.name for m in pkgutil.iter_modules(cli.__path__)
+                  if m.name not in ("app", "common"))
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"toporig {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """TopoRig CLI."""
+
+
+for _module in _command_modules():
+    importlib.import_module(f"toporig_cli.cli.{_module}")
+
+
+def main() -> None:
+    """Console-script entry point: run the app, turning our errors into one line and a code."""
+    try:
+        app(standalone_mode=False)
+    except ToporigError as exc:
+        console_err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except (KeyboardInterrupt, BrokenPipeError):
+        sys.exit(130)
+    except SystemExit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the last line of defence against tracebacks
+        import click
+
+        if isinstance(exc, click.exceptions.Exit):
+            sys.exit(exc.exit_code)
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        if isinstance(exc, click.exceptions.Abort):
+            sys.exit(1)
+        if os.environ.get("TOPORIG_DEBUG"):
+            raise
+        console_err.print(f"[bold red]internal error:[/] {type(exc).__name__}: {exc} "
+                          "(set TOPORIG_DEBUG=1 for a traceback)", highlight=False, soft_wrap=True)
+        sys.exit(70)

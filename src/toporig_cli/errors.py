@@ -1,0 +1,45 @@
+"""Typed errors. Library code raises these; only `cli/app.py` turns them into exit codes."""
+
+
+class ToporigError(Exception):
+    """Base of every error the CLI reports as one clear line."""
+
+    exit_code = 1
+
+
+class InputError(ToporigError):
+    """A file the user gave is missing, unreadable, malformed or hostile."""
+
+    exit_code = 2
+
+
+class MeshFormatError(InputError):
+    """A mesh file is corrupt, truncated or not what its extension says."""
+
+
+class UnsupportedFeature(InputError):
+    """Valid input that uses something this tool does not support."""
+
+
+class LandmarkError(ToporigError):
+    """No face could be found or lifted onto the surface."""
+
+    exit_code = 3
+
+
+class ExportError(ToporigError):
+    """An output could not be written or failed validation."""
+
+    exit_code = 4
+
+
+class DataError(ToporigError):
+    """Training data or ICT FaceKit could not be found or read."""
+
+    exit_code = 5
+
+
+class WeightsError(ToporigError):
+    """Model weights are missing, corrupt or incompatible."""
+
+    exit_code = 6
