@@ -1,0 +1,352 @@
+"""CPU ray-cast renderer: embree (trimesh + embreex) first hits give per-pixel depth, normal, face
+id and barycentrics; shading is Lambert times a base colour (texture, vertex colours or a flat
+skin tone).
+
+Dimension letters: V vertices, F triangles, N points, H x W pixels.
+
+Camera convention (OpenCV style): camera axes are x right, y down, z along the view direction;
+pixel (u, v) has its origin at the top-left corner of the image and pixel centres at
+half-integers, so ``project`` and ``rays`` are exact inverses.
+
+The renderer is generic (landmark detection, previews, contact sheets, error maps): build a
+``RayTarget`` once per mesh and render it from many cameras; ``render`` builds one on the fly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from toporig_cli.errors import InputError
+
+DEFAULT_BASE_COLOR = np.array([0.86, 0.70, 0.60])
+"""Flat skin tone used when a mesh has neither texture nor vertex colours (RGB in [0, 1])."""
+DEFAULT_BACKGROUND = np.array([0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera.
+
+    Attributes:
+        eye: (3,) float64 camera centre in world coordinates.
+        rotation: (3, 3) float64; rows are the camera's x (right), y (down) and z (view
+            direction) axes in world coordinates, so ``cam = rotation @ (p - eye)``.
+        fov_deg: vertical field of view in degrees.
+        width, height: image size in pixels.
+    """
+
+    eye: np.ndarray
+    rotation: np.ndarray
+    fov_deg: float = 20.0
+    width: int = 512
+    height: int = 512
+
+    @property
+    def focal(self) -> float:
+        """Focal length in pixels."""
+        return 0.5 * self.height / np.tan(np.radians(self.fov_deg) / 2)
+
+    @property
+    def forward(self) -> np.ndarray:
+        """(3,) the view direction."""
+        return self.rotation[2]
+
+    def resized(self, width: int, height: int) -> "Camera":
+        """The same camera with another image size (same vertical field of view)."""
+        return replace(self, width=int(width), height=int(height))
+
+    @staticmethod
+    def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray, *, fov_deg: float = 20.0,
+                width: int = 512, height: int = 512) -> "Camera":
+        """A camera at ``eye`` (3,) looking at ``target`` (3,) with ``up`` (3,) pointing up in the
+        image."""
+        eye = np.asarray(eye, np.float64)
+        z = np.asarray(target, np.float64) - eye
+        z /= np.linalg.norm(z)
+        up = np.asarray(up, np.float64)
+        x = np.cross(z, up)
+        if np.linalg.norm(x) < 1e-9:
+            raise InputError("Camera.look_at: 'up' is parallel to the view direction")
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        return Camera(eye=eye, rotation=np.stack([x, y, z]), fov_deg=float(fov_deg),
+                      width=int(width), height=int(height))
+
+    def to_camera(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) -> camera coordinates (N, 3) (z = depth along the view axis)."""
+        return (np.asarray(points, np.float64) - self.eye) @ self.rotation.T
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) -> (N, 2) float64 pixel coordinates (u right, v down); NaN behind
+        the camera."""
+        cam = self.to_camera(points)
+        z = np.where(cam[:, 2] > 1e-12, cam[:, 2], np.nan)
+        f = self.focal
+        return np.stack([f * cam[:, 0] / z + 0.5 * self.width,
+                         f * cam[:, 1] / z + 0.5 * self.height], axis=1)
+
+    def pixel_rays(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (N, 2) -> (origins (N, 3), unit directions (N, 3)) in world space."""
+        pixels = np.asarray(pixels, np.float64)
+        f = self.focal
+        d = np.empty((len(pixels), 3))
+        d[:, 0] = (pixels[:, 0] - 0.5 * self.width) / f
+        d[:, 1] = (pixels[:, 1] - 0.5 * self.height) / f
+        d[:, 2] = 1.0
+        d /= np.sqrt(np.einsum("nc,nc->n", d, d))[:, None]
+        d = d @ self.rotation
+        return np.broadcast_to(self.eye, d.shape), d
+
+    def rays(self, width: int | None = None, height: int | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Rays through every pixel centre, row-major: (origins (H*W, 3), directions (H*W, 3))."""
+        cam = self if width is None and height is None else self.resized(
+            width or self.width, height or self.height)
+        v, u = np.mgrid[0:cam.height, 0:cam.width]
+        pix = np.stack([u.ravel() + 0.5, v.ravel() + 0.5], axis=1)
+        return cam.pixel_rays(pix)
+
+
+def head_frame(up: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """(3, 3) orthonormal rows (left, up, forward) of a head frame; ``forward`` is made
+    orthogonal to ``up``. "left" is the subject's left (= image right in a frontal view)."""
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    fwd = np.asarray(forward, np.float64)
+    fwd = fwd - up * (fwd @ up)
+    n = np.linalg.norm(fwd)
+    if n < 1e-9:
+        raise InputError("up and forward must not be parallel")
+    fwd /= n
+    return np.stack([np.cross(up, fwd), up, fwd])
+
+
+def frame_mesh(vertices: np.ndarray, up: np.ndarray, forward: np.ndarray, yaw_deg: float = 0.0,
+               fov_deg: float = 20.0, *, pitch_deg: float = 0.0, width: int = 512,
+               height: int = 512, margin: float = 1.08,
+               focus: np.ndarray | None = None) -> Camera:
+    """A camera that looks at the head from the front (``forward`` points at the camera), turned
+    by ``yaw_deg`` about ``up`` (positive: toward the subject's left) and ``pitch_deg`` (positive:
+    from above), placed so every point of ``focus`` (N, 3) (default: all ``vertices`` (V, 3))
+    is inside the image with ``margin`` to spare."""
+    frame = head_frame(up, forward)
+    pts = np.asarray(vertices if focus is None else focus, np.float64)
+    if len(pts) > 20000:
+        pts = pts[np.linspace(0, len(pts) - 1, 20000).astype(np.int64)]
+    local = pts @ frame.T
+    center = 0.5 * (local.min(0) + local.max(0))
+    yaw, pitch = np.radians(yaw_deg), np.radians(pitch_deg)
+    # direction from the head centre to the camera, in head-frame coordinates (left, up, fwd)
+    back = np.array([np.sin(yaw) * np.cos(pitch), np.sin(pitch), np.cos(yaw) * np.cos(pitch)])
+    z = -back  # view direction
+    x = np.cross(z, np.array([0.0, 1.0, 0.0]))
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(z, x)
+    rot_local = np.stack([x, y, z])
+    rel = (local - center) @ rot_local.T  # coordinates in camera axes, relative to the centre
+    lateral_c = 0.5 * (rel[:, :2].min(0) + rel[:, :2].max(0))
+    rel[:, :2] -= lateral_c
+    t = np.tan(np.radians(fov_deg) / 2) / margin
+    aspect = width / height
+    need = np.maximum(np.abs(rel[:, 0]) / (t * aspect), np.abs(rel[:, 1]) / t) - rel[:, 2]
+    dist = float(need.max())
+    target_local = center + lateral_c @ rot_local[:2]
+    eye_local = target_local - z * dist
+    return Camera(eye=eye_local @ frame, rotation=rot_local @ frame, fov_deg=float(fov_deg),
+                  width=int(width), height=int(height))
+
+
+class RayTarget:
+    """A triangle mesh prepared for ray casting (embree BVH built once, reused per render).
+
+    Args:
+        vertices: (V, 3) float positions.
+        faces: (F, 3) int triangle indices.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        import trimesh
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+        self.vertices = np.ascontiguousarray(vertices, np.float64)
+        self.faces = np.ascontiguousarray(faces, np.int64)
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise InputError(f"vertices should have shape (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or len(self.faces) == 0:
+            raise InputError(f"faces should have shape (F, 3) with F > 0, got {self.faces.shape}")
+        if self.faces.min() < 0 or self.faces.max() >= len(self.vertices):
+            raise InputError("face indices out of range")
+        mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
+        self._intersector = RayMeshIntersector(mesh)
+        self._vertex_normals: np.ndarray | None = None
+
+    @property
+    def vertex_normals(self) -> np.ndarray:
+        """(V, 3) area-weighted unit vertex normals."""
+        if self._vertex_normals is None:
+            tri = self.vertices[self.faces]
+            fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # area-weighted
+            vn = np.zeros_like(self.vertices)
+            for k in range(3):
+                vn += np.stack([np.bincount(self.faces[:, k], fn[:, c], len(self.vertices))
+                                for c in range(3)], axis=1)
+            n = np.linalg.norm(vn, axis=1, keepdims=True)
+            self._vertex_normals = vn / np.where(n > 0, n, 1.0)
+        return self._vertex_normals
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """First hits of rays (N, 3) + (N, 3) unit directions.
+
+        Returns face id (N,) int64 (-1 for a miss), barycentrics (N, 3) float64 (weights of the
+        face's three corners; zeros for a miss) and hit points (N, 3) float64 (NaN for a miss).
+        """
+        origins = np.asarray(origins, np.float32)
+        directions = np.asarray(directions, np.float32)
+        res = self._intersector._scene.run(origins, directions, output=1)
+        face = np.asarray(res["primID"], np.int64)
+        face[face >= len(self.faces)] = -1
+        hit = np.flatnonzero(face >= 0)
+        u = np.asarray(res["u"], np.float64)[hit]
+        v = np.asarray(res["v"], np.float64)[hit]
+        bh = np.clip(np.stack([1.0 - u - v, u, v], axis=1), 0.0, 1.0)
+        bh /= np.maximum(bh.sum(1, keepdims=True), 1e-12)
+        bary = np.zeros((len(face), 3))
+        bary[hit] = bh
+        points = np.full((len(face), 3), np.nan)
+        points[hit] = np.einsum("nk,nkc->nc", bh, self.vertices[self.faces[face[hit]]])
+        return face, bary, points
+
+
+@dataclass
+class RenderResult:
+    """Per-pixel buffers of one render (H x W).
+
+    Attributes:
+        depth: (H, W) float64 distance along the view axis (camera z), inf where empty.
+        normal: (H, W, 3) float64 unit shading normal in world space, facing the camera (zeros
+            where empty).
+        face_id: (H, W) int64 triangle index, -1 where empty.
+        bary: (H, W, 3) float64 barycentric coordinates in that triangle.
+        rgb: (H, W, 3) uint8 shaded colour.
+        camera: the camera (with the rendered size).
+    """
+
+    depth: np.ndarray
+    normal: np.ndarray
+    face_id: np.ndarray
+    bary: np.ndarray
+    rgb: np.ndarray
+    camera: Camera
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool: pixels that hit the mesh."""
+        return self.face_id >= 0
+
+
+def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera, *,
+           width: int | None = None, height: int | None = None,
+           vertex_colors: np.ndarray | None = None, uv: np.ndarray | None = None,
+           texture: np.ndarray | None = None, target: RayTarget | None = None,
+           background: np.ndarray = DEFAULT_BACKGROUND,
+           base_color: np.ndarray = DEFAULT_BASE_COLOR) -> RenderResult:
+    """Ray-cast a triangle mesh.
+
+    Args:
+        vertices: (V, 3) positions (ignored when ``target`` is given).
+        faces: (F, 3) triangles (ignored when ``target`` is given).
+        camera: the view; ``width``/``height`` override its image size.
+        vertex_colors: optional (V, 3|4) colours, uint8 or float in [0, 1].
+        uv: optional (V, 2) per-vertex texture coordinates (OpenGL convention, v up) used with
+            ``texture`` (Ht, Wt, 3|4) uint8 or float; sampled bilinearly.
+        target: a prepared ``RayTarget`` to reuse its BVH across renders.
+    Returns:
+        RenderResult; shading is ambient + Lambert from a light at the camera.
+    """
+    if target is None:
+        target = RayTarget(vertices, faces)
+    if width is not None or height is not None:
+        camera = camera.resized(width or camera.width, height or camera.height)
+    h, w = camera.height, camera.width
+    origins, dirs = camera.rays()
+    face, bary, points = target.intersect(origins, dirs)
+    hit = np.flatnonzero(face >= 0)
+    fidx = target.faces[face[hit]]  # (N_hit, 3)
+    bh, dh = bary[hit], dirs[hit]
+
+    depth = np.full(h * w, np.inf)
+    depth[hit] = (points[hit] - camera.eye) @ camera.forward
+    n = np.einsum("nk,nkc->nc", bh, target.vertex_normals[fidx])
+    tri = target.vertices[fidx]
+    flat = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.where((np.linalg.norm(n, axis=1) > 1e-9)[:, None], n, flat)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    facing = np.einsum("nc,nc->n", n, dh)
+    n *= np.where(facing > 0, -1.0, 1.0)[:, None]  # face the camera (two-sided)
+    normal = np.zeros((h * w, 3))
+    normal[hit] = n
+
+    if texture is not None and uv is not None:
+        tuv = np.einsum("nk,nkc->nc", bh, np.asarray(uv, np.float64)[fidx])
+        color = sample_texture(texture, tuv)
+    elif vertex_colors is not None:
+        vc = _unit_colors(vertex_colors)[:, :3]
+        color = np.einsum("nk,nkc->nc", bh, vc[fidx])
+    else:
+        color = np.asarray(base_color, np.float64)[None, :]
+    lambert = np.clip(-np.einsum("nc,nc->n", n, dh), 0.0, 1.0)  # headlight
+    shade = 0.25 + 0.75 * lambert
+    rgb = np.empty((h * w, 3), np.uint8)
+    rgb[:] = np.clip(np.asarray(background, np.float64) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    rgb[hit] = np.clip(color * shade[:, None] * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return RenderResult(depth=depth.reshape(h, w), normal=normal.reshape(h, w, 3),
+                        face_id=face.reshape(h, w), bary=bary.reshape(h, w, 3),
+                        rgb=rgb.reshape(h, w, 3), camera=camera)
+
+
+def _unit_colors(colors: np.ndarray) -> np.ndarray:
+    c = np.asarray(colors)
+    return c.astype(np.float64) / 255.0 if c.dtype.kind in "ui" else c.astype(np.float64)
+
+
+def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear, wrapping lookup of ``texture`` (Ht, Wt, C) at ``uv`` (N, 2) (v up) -> (N, 3)
+    float64 in [0, 1]."""
+    tex = _unit_colors(texture)
+    if tex.ndim == 2:
+        tex = tex[:, :, None]
+    if tex.shape[2] == 1:
+        tex = np.repeat(tex, 3, axis=2)
+    th, tw = tex.shape[:2]
+    x = (uv[:, 0] % 1.0) * tw - 0.5
+    y = ((1.0 - uv[:, 1]) % 1.0) * th - 0.5
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0, x1 = x0 % tw, (x0 + 1) % tw
+    y0, y1 = y0 % th, (y0 + 1) % th
+    top = tex[y0, x0, :3] * (1 - fx) + tex[y0, x1, :3] * fx
+    bot = tex[y1, x0, :3] * (1 - fx) + tex[y1, x1, :3] * fx
+    return top * (1 - fy) + bot * fy
+
+
+_HEAT_STOPS = np.array([[0.05, 0.03, 0.53], [0.0, 0.45, 0.95], [0.1, 0.8, 0.55],
+                        [0.95, 0.85, 0.1], [0.85, 0.1, 0.1]])
+
+
+def render_heatmap_colors(values: np.ndarray, vmax: float | None = None,
+                          vmin: float = 0.0) -> np.ndarray:
+    """Map scalars (N,) to (N, 3) uint8 colours, dark blue (vmin) -> red (vmax); NaN -> grey.
+    ``vmax`` defaults to the largest finite value."""
+    v = np.asarray(values, np.float64)
+    finite = np.isfinite(v)
+    if vmax is None:
+        vmax = float(v[finite].max()) if finite.any() else 1.0
+    t = np.clip((v - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
+    t = np.where(finite, t, 0.0) * (len(_HEAT_STOPS) - 1)
+    i = np.minimum(np.floor(t).astype(np.int64), len(_HEAT_STOPS) - 2)
+    f = (t - i)[:, None]
+    rgb = _HEAT_STOPS[i] * (1 - f) + _HEAT_STOPS[i + 1] * f
+    rgb[~finite] = 0.5
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
