@@ -1,0 +1,529 @@
+"""glTF 2.0 writer: the input asset plus morph targets, as GLB (default) or .gltf + .bin.
+
+Dimension letters: K new targets, N vertices of one primitive, V welded vertices.
+
+- glTF/GLB input: the output is the input JSON with targets added; nodes, materials, images,
+  samplers, extensions, skins, animations and existing targets are kept (existing targets stay
+  first, new ones are appended). All buffers are merged into one (the GLB BIN chunk, or
+  ``<out>.bin``) and external or ``data:`` images are embedded as bufferViews, so the output is
+  self-contained wherever it is written. Animation samplers that drive morph weights and
+  ``node.weights`` are padded with zeros for the new targets.
+- OBJ/PLY input: a new document, one mesh with one primitive per input primitive, triangles
+  and UVs exactly as read, materials (base color, alpha, base-color texture embedded) from the
+  MTL. Normals are re-normalized (the validator requires unit normals); a primitive with
+  zero-length normals is written without NORMAL.
+- Targets: the caller gives world-space deltas per primitive; POSITION deltas are written in
+  the primitive's local frame (``inv(world[:3, :3]) @ d``), NORMAL deltas (for primitives
+  with normals) are the change of area-weighted normals of the displaced welded mesh, mapped
+  to the local frame. Each target accessor is sparse when that is smaller, or has no data at all
+  when the target does not move the primitive. Names go to ``mesh.extras.targetNames``
+  (three.js, Blender), ``mesh.weights`` are zeros. Float deltas are written even for
+  KHR_mesh_quantization input (the extension allows float targets).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import os
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from toporig_cli import __version__
+from toporig_cli.core.asset import Asset, Material
+from toporig_cli.core.files import atomic_write_bytes
+from toporig_cli.core.weld import WeldedMesh, weld
+from toporig_cli.errors import ExportError
+from toporig_cli.io.gltf import read_accessor
+
+log = logging.getLogger(__name__)
+
+ARRAY_BUFFER = 34962
+ELEMENT_ARRAY_BUFFER = 34963
+FLOAT = 5126
+
+
+@dataclass
+class ExtraPrimitive:
+    """A new piece (e.g. an inserted eyeball or inner mouth), written as its own mesh + node at
+    the scene root, so its coordinates are world space.
+
+    Attributes:
+        name: mesh and node name.
+        positions: (N, 3) float, world space.
+        triangles: (F, 3) int.
+        deltas: (K, N, 3) float world-space deltas for the same K targets, or None (static).
+        uv: (N, 2) float (glTF convention) or None.
+        normals: (N, 3) float or None.
+        color: RGBA base color.
+        texture, texture_mime: optional encoded PNG/JPEG base-color texture (needs ``uv``).
+    """
+
+    name: str
+    positions: np.ndarray
+    triangles: np.ndarray
+    deltas: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    color: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
+    texture: bytes | None = None
+    texture_mime: str | None = None
+
+
+class _Builder:
+    """One growing binary buffer plus the bufferViews/accessors that point into it."""
+
+    def __init__(self, doc: dict) -> None:
+        self.doc = doc
+        self.chunks: list[bytes] = []
+        self.size = 0
+        doc.setdefault("bufferViews", [])
+        doc.setdefault("accessors", [])
+
+    def append(self, data: bytes, align: int = 4) -> int:
+        pad = (-self.size) % align
+        if pad:
+            self.chunks.append(b"\x00" * pad)
+            self.size += pad
+        offset = self.size
+        self.chunks.append(data)
+        self.size += len(data)
+        return offset
+
+    def view(self, data: bytes, target: int | None = None, align: int = 4) -> int:
+        view: dict[str, Any] = {"buffer": 0, "byteOffset": self.append(data, align),
+                                "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        self.doc["bufferViews"].append(view)
+        return len(self.doc["bufferViews"]) - 1
+
+    def accessor(self, values: np.ndarray, kind: str, target: int | None = ARRAY_BUFFER,
+                 minmax: bool = False) -> int:
+        """Dense accessor of (N, C) float32 or (N,) uint data."""
+        arr = np.ascontiguousarray(values)
+        ctype = {np.dtype("float32"): FLOAT, np.dtype("uint16"): 5123,
+                 np.dtype("uint32"): 5125}[arr.dtype]
+        acc: dict[str, Any] = {"bufferView": self.view(arr.astype(arr.dtype.newbyteorder("<"))
+                                                       .tobytes(), target),
+                               "componentType": ctype, "count": int(len(arr)), "type": kind}
+        if minmax:
+            flat = arr.reshape(len(arr), -1)
+            acc["min"] = [_num(x) for x in flat.min(0)] if len(arr) else [0] * flat.shape[1]
+            acc["max"] = [_num(x) for x in flat.max(0)] if len(arr) else [0] * flat.shape[1]
+        self.doc["accessors"].append(acc)
+        return len(self.doc["accessors"]) - 1
+
+    def delta_accessor(self, delta: np.ndarray) -> int:
+        """(N, 3) float32 morph delta: sparse, zero (no data) or dense, whichever is smallest."""
+        d = np.ascontiguousarray(delta, np.float32)
+        n = len(d)
+        rows = np.flatnonzero((d != 0).any(axis=1))
+        acc: dict[str, Any] = {"componentType": FLOAT, "count": n, "type": "VEC3"}
+        lo = d.min(0) if n else np.zeros(3, np.float32)
+        hi = d.max(0) if n else np.zeros(3, np.float32)
+        acc["min"], acc["max"] = [_num(x) for x in lo], [_num(x) for x in hi]
+        isize = 2 if n <= 65536 else 4
+        if len(rows) == 0:
+            pass  # no bufferView and no sparse: the accessor is all zeros
+        elif len(rows) * (12 + isize) < n * 12:
+            itype = np.uint16 if isize == 2 else np.uint32
+            acc["sparse"] = {
+                "count": int(len(rows)),
+                "indices": {"bufferView": self.view(rows.astype(itype).astype(
+                    np.dtype(itype).newbyteorder("<")).tobytes()),
+                    "componentType": 5123 if isize == 2 else 5125},
+                "values": {"bufferView": self.view(d[rows].astype("<f4").tobytes())},
+            }
+        else:
+            acc["bufferView"] = self.view(d.astype("<f4").tobytes(), ARRAY_BUFFER)
+        self.doc["accessors"].append(acc)
+        return len(self.doc["accessors"]) - 1
+
+    def blob(self) -> bytes:
+        return b"".join(self.chunks)
+
+
+def _num(x: Any) -> float | int:
+    """A float32/int scalar as an exact JSON number."""
+    v = float(x)
+    return int(v) if v.is_integer() and abs(v) < 2**53 else v
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals of (..., V, 3) vertex batches; (..., V, 3), zero for
+    vertices no face uses."""
+    v = np.asarray(vertices, np.float64)
+    a, b, c = (np.take(v, faces[:, i], axis=-2) for i in range(3))
+    fn = np.cross(b - a, c - a)  # (..., F, 3), length = 2 * area
+    nv = v.shape[-2]
+    inc = sp.csr_matrix((np.ones(faces.size), (faces.reshape(-1),
+                                               np.repeat(np.arange(len(faces)), 3))),
+                        shape=(nv, len(faces)))
+    lead = fn.shape[:-2]
+    flat = np.moveaxis(fn, -2, 0).reshape(len(faces), -1)
+    acc = np.moveaxis((inc @ flat).reshape((nv, *lead, 3)), 0, -2)
+    length = np.linalg.norm(acc, axis=-1, keepdims=True)
+    return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+
+
+def _check_targets(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]) -> int:
+    if len(targets) != len(asset.primitives):
+        raise ExportError(f"got targets for {len(targets)} primitives, the asset has "
+                          f"{len(asset.primitives)}")
+    k = len(names)
+    if len(set(names)) != k:
+        raise ExportError("target names must be unique")
+    for i, (t, p) in enumerate(zip(targets, asset.primitives)):
+        if t.shape != (k, len(p.positions), 3):
+            raise ExportError(f"targets of primitive {i} have shape {t.shape}, expected "
+                              f"({k}, {len(p.positions)}, 3)")
+        if not np.isfinite(t).all():
+            raise ExportError(f"targets of primitive {i} contain NaN/inf")
+    return k
+
+
+def _local_linear_inverse(world: np.ndarray, what: str) -> np.ndarray:
+    lin = world[:3, :3]
+    if abs(np.linalg.det(lin)) < 1e-12:
+        raise ExportError(f"{what}: its node transform is singular; cannot express deltas in "
+                          "its local frame")
+    return np.linalg.inv(lin)
+
+
+def local_deltas(asset: Asset, targets: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """World-space deltas (K, N_p, 3) -> the primitives' local frames: ``d @ inv(L).T``."""
+    return [t @ _local_linear_inverse(p.world, f"primitive {i}").T
+            for i, (t, p) in enumerate(zip(targets, asset.primitives))]
+
+
+def normal_deltas(asset: Asset, targets: Sequence[np.ndarray],
+                  welded: WeldedMesh | None = None) -> list[np.ndarray | None]:
+    """Local-frame NORMAL deltas (K, N_p, 3) per primitive with normals (None without).
+
+    Computed on the welded mesh: normals of (neutral + delta) minus neutral normals, so split
+    copies of a vertex get the same change; mapped to the local frame with ``n @ L``."""
+    if not any(p.normals is not None for p in asset.primitives):
+        return [None] * len(asset.primitives)
+    w = welded if welded is not None else weld(asset)
+    k = targets[0].shape[0] if targets else 0
+    dw = np.zeros((k, len(w.vertices), 3))
+    for t, m in zip(targets, w.corner_maps):
+        dw[:, m] = t
+    n0 = vertex_normals(w.vertices, w.faces)
+    nk = vertex_normals(w.vertices[None] + dw, w.faces)
+    out: list[np.ndarray | None] = []
+    for p, m in zip(asset.primitives, w.corner_maps):
+        if p.normals is None or k == 0:
+            out.append(None if p.normals is None else np.zeros((0, len(p.positions), 3)))
+            continue
+        lin = p.world[:3, :3]
+        l0 = n0[m] @ lin
+        lk = nk[:, m] @ lin
+        l0 = np.divide(l0, np.linalg.norm(l0, axis=-1, keepdims=True), out=np.zeros_like(l0),
+                       where=np.linalg.norm(l0, axis=-1, keepdims=True) > 0)
+        nlk = np.linalg.norm(lk, axis=-1, keepdims=True)
+        lk = np.divide(lk, nlk, out=np.zeros_like(lk), where=nlk > 0)
+        d = lk - l0
+        d[:, (np.linalg.norm(l0, axis=-1) == 0)] = 0.0
+        out.append(d)
+    return out
+
+
+def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str],
+               out_path: str | os.PathLike, *, binary: bool | None = None,
+               extra_primitives: Sequence[ExtraPrimitive] = (), normals: bool = True,
+               welded: WeldedMesh | None = None) -> list[Path]:
+    """Write ``asset`` with K morph targets added; returns the files written.
+
+    Args:
+        asset: what ``load_asset`` returned.
+        targets: per primitive, (K, N_p, 3) float world-space deltas (e.g. from
+            ``WeldedMesh.scatter``); zeros are fine.
+        names: the K target names (unique).
+        out_path: ``.glb`` or ``.gltf`` (then ``<stem>.bin`` is written beside it).
+        binary: GLB or not; None (default) follows the suffix (``.gltf`` -> JSON + .bin).
+        extra_primitives: new pieces appended as one new mesh + node carrying the same targets.
+        normals: also write NORMAL deltas for primitives that have normals.
+        welded: the asset's welded view if already computed (for NORMAL deltas).
+    """
+    out = Path(out_path)
+    if binary is None:
+        binary = out.suffix.lower() != ".gltf"
+    if binary != (out.suffix.lower() == ".glb") and out.suffix.lower() in (".glb", ".gltf"):
+        raise ExportError(f"{out}: suffix does not match binary={binary}")
+    bin_path = out.with_suffix(".bin")
+    protected = {asset.path.resolve()}
+    if asset.format == "gltf":
+        for buf in asset.meta.get("gltf_json", {}).get("buffers", []):
+            if buf.get("uri") and not str(buf["uri"]).startswith("data:"):
+                protected.add((asset.path.parent / buf["uri"]).resolve())
+    for p in ([out] if binary else [out, bin_path]):
+        if p.resolve() in protected:
+            raise ExportError(f"{p}: refusing to overwrite an input file")
+    k = _check_targets(asset, targets, names)
+    for e in extra_primitives:
+        if e.deltas is not None and e.deltas.shape != (k, len(e.positions), 3):
+            raise ExportError(f"extra primitive {e.name!r}: deltas have shape {e.deltas.shape}, "
+                              f"expected ({k}, {len(e.positions)}, 3)")
+    local = local_deltas(asset, targets)
+    nrm = normal_deltas(asset, targets, welded) if normals and k else [None] * len(local)
+    if asset.format in ("gltf", "glb") and asset.meta.get("gltf_json") is not None:
+        doc, builder = _from_input(asset)
+        _add_targets_to_input(doc, builder, asset, local, nrm, list(names))
+    else:
+        doc, builder = _new_document(asset, local, nrm, list(names))
+    if extra_primitives:
+        _add_extras(doc, builder, extra_primitives, list(names))
+    blob = builder.blob()
+    doc["buffers"] = [{"byteLength": len(blob)}] if blob else []
+    if not blob:
+        doc.pop("bufferViews", None)
+    gen = f"toporig {__version__}"
+    doc.setdefault("asset", {"version": "2.0"})
+    doc["asset"]["generator"] = (f"{doc['asset']['generator']}; {gen}"
+                                 if doc["asset"].get("generator") and gen not in
+                                 doc["asset"]["generator"] else gen)
+    _prune_empty(doc)
+    if binary:
+        atomic_write_bytes(out, glb_bytes(doc, blob))
+        return [out]
+    if blob:
+        doc["buffers"][0]["uri"] = bin_path.name
+        atomic_write_bytes(bin_path, blob)
+    atomic_write_bytes(out, json.dumps(doc, indent=1).encode("utf-8"))
+    return [out, bin_path] if blob else [out]
+
+
+def glb_bytes(doc: dict, blob: bytes) -> bytes:
+    """The GLB container: 12-byte header, space-padded JSON chunk, zero-padded BIN chunk."""
+    js = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    js += b" " * ((-len(js)) % 4)
+    parts = [struct.pack("<II", len(js), 0x4E4F534A), js]
+    if blob:
+        blob = blob + b"\x00" * ((-len(blob)) % 4)
+        parts += [struct.pack("<II", len(blob), 0x004E4942), blob]
+    body = b"".join(parts)
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def _prune_empty(doc: dict) -> None:
+    for key in ("bufferViews", "accessors", "images", "textures", "samplers", "materials",
+                "buffers"):
+        if key in doc and not doc[key]:
+            del doc[key]
+
+
+def _from_input(asset: Asset) -> tuple[dict, _Builder]:
+    """Copy the input JSON; merge all its buffers into one and embed every image."""
+    doc = copy.deepcopy(asset.meta["gltf_json"])
+    buffers: list[bytes] = asset.meta.get("gltf_buffers", [])
+    builder = _Builder(doc)
+    base = []
+    for i, data in enumerate(buffers):
+        length = int(doc["buffers"][i].get("byteLength", len(data)))
+        base.append(builder.append(data[:length], align=16))
+    for view in doc.get("bufferViews", []):
+        view["byteOffset"] = int(view.get("byteOffset", 0)) + base[view["buffer"]]
+        view["buffer"] = 0
+    for i, (data, mime) in enumerate(asset.meta.get("gltf_images", [])):
+        img = doc["images"][i]
+        if "uri" in img and data is not None:
+            from toporig_cli.io.gltf import _sniff_mime
+
+            mime = mime or _sniff_mime(data) or img.get("mimeType", "")
+            if not mime:
+                log.warning("image %d has an unknown type; keeping its uri", i)
+                continue
+            del img["uri"]
+            img["bufferView"] = builder.view(data)
+            img["mimeType"] = mime
+    return doc, builder
+
+
+def _add_targets_to_input(doc: dict, builder: _Builder, asset: Asset, local: list[np.ndarray],
+                          nrm: list[np.ndarray | None], names: list[str]) -> None:
+    k = len(names)
+    if k == 0:
+        return
+    meshes = doc.get("meshes", [])
+    touched: dict[int, int] = {}  # mesh index -> existing target count
+    for p, d, nd in zip(asset.primitives, local, nrm):
+        mesh = meshes[p.mesh_index]
+        prim = mesh["primitives"][p.primitive_index]
+        old = prim.setdefault("targets", [])
+        touched.setdefault(p.mesh_index, len(old))
+        if len(old) != touched[p.mesh_index]:
+            raise ExportError(f"{asset.path}: mesh {p.mesh_index} primitives have different "
+                              "numbers of existing targets")
+        for j in range(k):
+            tgt = {"POSITION": builder.delta_accessor(d[j])}
+            if nd is not None and "NORMAL" in prim.get("attributes", {}):
+                tgt["NORMAL"] = builder.delta_accessor(nd[j])
+            old.append(tgt)
+    for mi, n_old in touched.items():
+        mesh = meshes[mi]
+        extras = mesh.get("extras")
+        if extras is not None and not isinstance(extras, dict):
+            log.warning("mesh %d: non-object extras replaced by {'targetNames': ...}", mi)
+            extras = None
+        extras = dict(extras or {})
+        old_names = list(extras.get("targetNames") or [])
+        if len(old_names) != n_old:
+            old_names = (old_names + [f"target_{i}" for i in range(n_old)])[:n_old]
+        clash = sorted(set(old_names) & set(names))
+        if clash:
+            raise ExportError(f"{asset.path}: mesh {mi} already has targets named "
+                              f"{', '.join(clash[:5])}; remove them before rigging again")
+        extras["targetNames"] = old_names + names
+        mesh["extras"] = extras
+        weights = list(mesh.get("weights") or [0.0] * n_old)
+        mesh["weights"] = weights + [0.0] * k
+        for node in doc.get("nodes", []):
+            if node.get("mesh") == mi and "weights" in node:
+                node["weights"] = list(node["weights"]) + [0.0] * k
+    _pad_weight_animations(doc, builder, asset, touched, k)
+
+
+def _pad_weight_animations(doc: dict, builder: _Builder, asset: Asset, touched: dict[int, int],
+                           k: int) -> None:
+    """Animated morph weights: append k zero columns to each sampler output."""
+    nodes = doc.get("nodes", [])
+    buffers = asset.meta.get("gltf_buffers", [])
+    original = asset.meta["gltf_json"]
+    done: dict[int, int] = {}
+    for anim in doc.get("animations", []):
+        for ch in anim.get("channels", []):
+            tgt = ch.get("target", {})
+            node = tgt.get("node")
+            if tgt.get("path") != "weights" or node is None or node >= len(nodes):
+                continue
+            mi = nodes[node].get("mesh")
+            if mi not in touched:
+                continue
+            sampler = anim["samplers"][ch["sampler"]]
+            acc = sampler["output"]
+            if acc not in done:
+                vals = read_accessor(original, buffers, acc, asset.path).reshape(-1)
+                n_old = touched[mi]
+                if n_old == 0 or len(vals) % n_old:
+                    raise ExportError(f"{asset.path}: animation output accessor {acc} does not "
+                                      f"hold a multiple of {n_old} weights")
+                table = np.c_[vals.reshape(-1, n_old), np.zeros((len(vals) // n_old, k))]
+                done[acc] = builder.accessor(table.reshape(-1).astype(np.float32), "SCALAR",
+                                             target=None)
+            sampler["output"] = done[acc]
+
+
+def _material_json(doc: dict, builder: _Builder, mat: Material, textured: bool) -> int:
+    pbr: dict[str, Any] = {"baseColorFactor": [float(c) for c in mat.base_color],
+                           "metallicFactor": 0.0, "roughnessFactor": 1.0}
+    if textured and mat.texture is not None:
+        doc.setdefault("images", []).append({"bufferView": builder.view(mat.texture),
+                                             "mimeType": mat.texture_mime or "image/png",
+                                             **({"name": mat.texture_name}
+                                                if mat.texture_name else {})})
+        samplers = doc.setdefault("samplers", [])
+        if not samplers:
+            samplers.append({"magFilter": 9729, "minFilter": 9987, "wrapS": 10497,
+                             "wrapT": 10497})
+        doc.setdefault("textures", []).append({"sampler": 0, "source": len(doc["images"]) - 1})
+        pbr["baseColorTexture"] = {"index": len(doc["textures"]) - 1}
+    entry: dict[str, Any] = {"name": mat.name, "pbrMetallicRoughness": pbr}
+    if mat.base_color[3] < 1.0:
+        entry["alphaMode"] = "BLEND"
+    doc.setdefault("materials", []).append(entry)
+    return len(doc["materials"]) - 1
+
+
+def _primitive_json(builder: _Builder, positions: np.ndarray, triangles: np.ndarray,
+                    uv: np.ndarray | None, normals: np.ndarray | None,
+                    colors: np.ndarray | None, what: str) -> dict:
+    attrs = {"POSITION": builder.accessor(positions.astype(np.float32), "VEC3", minmax=True)}
+    if normals is not None:
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        if (length > 1e-12).all():
+            attrs["NORMAL"] = builder.accessor((normals / length).astype(np.float32), "VEC3")
+        else:
+            log.warning("%s: some normals have zero length; writing it without NORMAL", what)
+    if uv is not None:
+        attrs["TEXCOORD_0"] = builder.accessor(uv.astype(np.float32), "VEC2")
+    if colors is not None:
+        attrs["COLOR_0"] = builder.accessor(np.clip(colors, 0, 1).astype(np.float32), "VEC4")
+    idx_type = np.uint16 if len(positions) <= 65535 else np.uint32
+    index = builder.accessor(triangles.reshape(-1).astype(idx_type), "SCALAR",
+                             target=ELEMENT_ARRAY_BUFFER)
+    return {"attributes": attrs, "indices": index, "mode": 4}
+
+
+def _new_document(asset: Asset, local: list[np.ndarray], nrm: list[np.ndarray | None],
+                  names: list[str]) -> tuple[dict, _Builder]:
+    """A fresh document for OBJ/PLY input: one node, one mesh, one primitive per input one."""
+    doc: dict[str, Any] = {"asset": {"version": "2.0"}, "scene": 0,
+                           "scenes": [{"nodes": [0]}],
+                           "nodes": [{"name": asset.path.stem, "mesh": 0}],
+                           "meshes": [{"name": asset.path.stem, "primitives": []}]}
+    builder = _Builder(doc)
+    mat_ids: dict[tuple[int, bool], int] = {}
+    k = len(names)
+    for i, (p, d, nd) in enumerate(zip(asset.primitives, local, nrm)):
+        prim = _primitive_json(builder, p.positions, p.triangles, p.uv, p.normals, p.colors,
+                               f"{asset.path}: primitive {i}")
+        if p.material is not None and p.material < len(asset.materials):
+            key = (p.material, p.uv is not None)
+            if key not in mat_ids:
+                mat_ids[key] = _material_json(doc, builder, asset.materials[p.material], key[1])
+            prim["material"] = mat_ids[key]
+        if k:
+            prim["targets"] = []
+            for j in range(k):
+                tgt = {"POSITION": builder.delta_accessor(d[j])}
+                if nd is not None and "NORMAL" in prim["attributes"]:
+                    tgt["NORMAL"] = builder.delta_accessor(nd[j])
+                prim["targets"].append(tgt)
+        doc["meshes"][0]["primitives"].append(prim)
+    if k:
+        doc["meshes"][0]["weights"] = [0.0] * k
+        doc["meshes"][0]["extras"] = {"targetNames": names}
+    return doc, builder
+
+
+def _add_extras(doc: dict, builder: _Builder, extras: Sequence[ExtraPrimitive],
+                names: list[str]) -> None:
+    k = len(names)
+    mesh: dict[str, Any] = {"name": "+".join(e.name for e in extras), "primitives": []}
+    for e in extras:
+        pos = np.asarray(e.positions, np.float64)
+        tri = np.asarray(e.triangles, np.int64)
+        if pos.ndim != 2 or pos.shape[1] != 3 or tri.ndim != 2 or tri.shape[1] != 3:
+            raise ExportError(f"extra primitive {e.name!r}: positions/triangles must be (N, 3)")
+        if len(tri) and (tri.min() < 0 or tri.max() >= len(pos)):
+            raise ExportError(f"extra primitive {e.name!r}: triangle index out of range")
+        prim = _primitive_json(builder, pos, tri, e.uv, e.normals, None,
+                               f"extra primitive {e.name!r}")
+        mat = Material(name=e.name, base_color=tuple(e.color), texture=e.texture,
+                       texture_mime=e.texture_mime)
+        prim["material"] = _material_json(doc, builder, mat, e.uv is not None)
+        if k:
+            deltas = e.deltas if e.deltas is not None else np.zeros((k, len(pos), 3))
+            prim["targets"] = [{"POSITION": builder.delta_accessor(deltas[j])} for j in range(k)]
+        mesh["primitives"].append(prim)
+    if k:
+        mesh["weights"] = [0.0] * k
+        mesh["extras"] = {"targetNames": names}
+    doc.setdefault("meshes", []).append(mesh)
+    doc.setdefault("nodes", []).append({"name": mesh["name"], "mesh": len(doc["meshes"]) - 1})
+    node = len(doc["nodes"]) - 1
+    if not doc.get("scenes"):
+        roots = [i for i in range(node) if i not in
+                 {c for n in doc["nodes"] for c in n.get("children", [])}]
+        doc["scenes"] = [{"nodes": roots}]
+        doc["scene"] = 0
+    doc["scenes"][doc.get("scene", 0)].setdefault("nodes", []).append(node)

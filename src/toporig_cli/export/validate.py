@@ -1,0 +1,96 @@
+"""Run the Khronos glTF-Validator (npm ``gltf-validator``, by node) on a .gltf/.glb.
+
+The validator is pinned in ``tools/validator/package.json``; install it once with
+``npm ci --prefix tools/validator`` (or point ``TOPORIG_GLTF_VALIDATOR`` at a folder holding
+``validate.mjs`` and ``node_modules/gltf-validator``). ``validate_gltf`` returns the report
+dict exactly as the validator prints it (``issues.numErrors``, ``issues.messages``, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+from toporig_cli.errors import ExportError, InputError
+
+SEVERITIES = {0: "error", 1: "warning", 2: "info", 3: "hint"}
+VALIDATOR_TIMEOUT_S = 300
+
+
+class ValidatorMissing(ExportError):
+    """node or the gltf-validator package is not installed."""
+
+
+def validator_dir() -> Path:
+    """The folder holding ``validate.mjs`` (``$TOPORIG_GLTF_VALIDATOR`` or the repo's
+    ``tools/validator``)."""
+    env = os.environ.get("TOPORIG_GLTF_VALIDATOR")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[3] / "tools" / "validator"
+
+
+def find_validator() -> tuple[str, Path]:
+    """(node executable, validate.mjs) or ValidatorMissing saying what to install."""
+    node = shutil.which("node")
+    if node is None:
+        raise ValidatorMissing("node is not installed (needed for the Khronos glTF-Validator; "
+                               "install Node.js >= 18)")
+    folder = validator_dir()
+    script = folder / "validate.mjs"
+    if not script.is_file():
+        raise ValidatorMissing(f"validator script {script} not found (set "
+                               "TOPORIG_GLTF_VALIDATOR to the tools/validator folder)")
+    if not (folder / "node_modules" / "gltf-validator").is_dir():
+        raise ValidatorMissing(f"npm package gltf-validator is not installed in {folder} "
+                               f"(run: npm ci --prefix {folder})")
+    return node, script
+
+
+def validate_gltf(path: str | os.PathLike, max_issues: int = 1000) -> dict[str, Any]:
+    """Validate one file; the validator's JSON report as a dict.
+
+    Raises:
+        InputError: the file does not exist.
+        ValidatorMissing: node or the package is missing.
+        ExportError: the validator crashed or printed something that is not JSON.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: file not found")
+    node, script = find_validator()
+    try:
+        proc = subprocess.run([node, str(script), str(p.resolve()), str(max_issues)],
+                              capture_output=True, text=True, timeout=VALIDATOR_TIMEOUT_S,
+                              check=False)
+    except subprocess.TimeoutExpired:
+        raise ExportError(f"{p}: glTF-Validator timed out after {VALIDATOR_TIMEOUT_S} s") \
+            from None
+    if proc.returncode != 0:
+        msg = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        raise ExportError(f"{p}: glTF-Validator failed: {msg}")
+    try:
+        return json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        raise ExportError(f"{p}: glTF-Validator printed no JSON report") from None
+
+
+def issue_rows(report: dict[str, Any]) -> list[tuple[str, str, str, str]]:
+    """(severity, code, pointer, message) per reported issue, most severe first."""
+    msgs = report.get("issues", {}).get("messages", []) or []
+    rows = sorted(msgs, key=lambda m: (m.get("severity", 3), m.get("code", "")))
+    return [(SEVERITIES.get(m.get("severity", 3), "?"), m.get("code", ""),
+             m.get("pointer", m.get("offset", "")) and str(m.get("pointer", m.get("offset"))),
+             m.get("message", "")) for m in rows]
+
+
+def count_errors(report: dict[str, Any], ignore: tuple[str, ...] = ()) -> int:
+    """Number of severity-0 issues whose code is not in ``ignore``."""
+    msgs = report.get("issues", {}).get("messages", []) or []
+    if not ignore:
+        return int(report.get("issues", {}).get("numErrors", 0))
+    return sum(1 for m in msgs if m.get("severity") == 0 and m.get("code") not in ignore)
