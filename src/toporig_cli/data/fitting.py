@@ -1,0 +1,562 @@
+"""The classical fit-and-transfer pipeline (paper App. A): ICT template -> any target topology.
+
+Stages, each a plain function:
+  1. ``align_landmarks``: similarity (Umeyama) from target landmarks to the ICT template's,
+     re-estimated after dropping the worst residuals (percentile trimming).
+  2. ``fit_template``: non-rigid fit of the ICT face+head region (vertices 0-11247; eyeballs,
+     teeth, mouth socket and lashes are never fitted) to the aligned target surface, as a few
+     sparse linear solves of
+        w_surf |v - NN(v)|^2 + w_rev |v_NN(s) - s|^2 + w_lm |B v - p|^2 + w_prop |v - (v + D)|^2
+        + lam |L (v - v0)|^2
+     (L: uniform one-ring Laplacian, B: landmark anchors, D: landmark residuals spread with a
+     spatially decaying Gaussian), with a stiffness schedule; the last solves use a denser
+     target sampling (refinement).
+  3. Blendshape-preserving identity deformation: the fitted neutral carries ICT's expression
+     deltas unchanged (v^k = v^0 + Delta + delta^k, so deltas are ICT's own).
+  4. ``transfer_deltas``: Gaussian-weighted interpolation (sigma, K nearest, max distance) of
+     the fitted ICT deltas onto the target's vertices, then semantic corrections.
+
+Closely separated surfaces (upper/lower lip, upper/lower eyelid) never exchange
+correspondences: every point near a lip or eye seam gets a side label (above or below the seam
+curve through the landmark midpoints, along the head's up axis), and correspondence and
+transfer only link compatible labels; surface normals must also agree.
+
+Dimension letters: V target vertices, F target faces, N ICT vertices (26,719), R fitted region
+vertices, L landmarks, K controls. ICT units are centimetres, Y up, face looking +Z.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.spatial import cKDTree
+
+from toporig_cli import controls
+from toporig_cli.errors import DataError, InputError, LandmarkError
+
+log = logging.getLogger(__name__)
+
+FIT_REGION = (0, 11247)
+"""ICT vertex ids (inclusive) that are fitted: face 0-9408 plus head and neck 9409-11247."""
+
+# Seams between closely separated surfaces, as (upper contour, lower contour) landmark ids of
+# equal length; both end at the corners. MediaPipe 478 ids, then Multi-PIE 68 ids.
+MEDIAPIPE_SEAMS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "lips": ((78, 191, 80, 81, 82, 13, 312, 311, 310, 415, 308),
+             (78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308)),
+    "eye_a": ((33, 246, 161, 160, 159, 158, 157, 173, 133),
+              (33, 7, 163, 144, 145, 153, 154, 155, 133)),
+    "eye_b": ((263, 466, 388, 387, 386, 385, 384, 398, 362),
+              (263, 249, 390, 373, 374, 380, 381, 382, 362)),
+}
+MULTIPIE_SEAMS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "lips": ((60, 61, 62, 63, 64), (60, 67, 66, 65, 64)),
+    "eye_a": ((36, 37, 38, 39), (36, 41, 40, 39)),
+    "eye_b": ((42, 43, 44, 45), (42, 47, 46, 45)),
+}
+SEAM_RADIUS = {"lips": 2.2, "eye_a": 1.6, "eye_b": 1.6}
+"""How far (ICT cm) from a seam curve points get a side label."""
+
+
+# --------------------------------------------------------------------------------------------
+# Similarity alignment
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Similarity:
+    """x -> scale * x @ rotation.T + translation.  rotation (3, 3), translation (3,)."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Points (..., 3) -> (..., 3)."""
+        return self.scale * x @ self.rotation.T + self.translation
+
+    def apply_vectors(self, d: np.ndarray) -> np.ndarray:
+        """Displacements (..., 3) -> (..., 3) (no translation)."""
+        return self.scale * d @ self.rotation.T
+
+    def inverse(self) -> "Similarity":
+        rt = self.rotation.T
+        return Similarity(1.0 / self.scale, rt, -(self.translation @ rt) / self.scale)
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> Similarity:
+    """Least-squares similarity with dst ~ s * src @ R.T + t.  src, dst (L, 3); weights (L,)."""
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, np.float64)
+    w = w / w.sum()
+    mu_s, mu_d = w @ src, w @ dst
+    xs, xd = src - mu_s, dst - mu_d
+    cov = (xd * w[:, None]).T @ xs
+    u, sig, vt = np.linalg.svd(cov)
+    d = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        d[2] = -1.0
+    rot = (u * d) @ vt
+    var_s = float(w @ (xs ** 2).sum(1))
+    scale = float((sig * d).sum() / var_s) if var_s > 0 else 1.0
+    return Similarity(scale, rot, mu_d - scale * mu_s @ rot.T)
+
+
+def align_landmarks(src: np.ndarray, dst: np.ndarray, trim_percentile: float = 80.0,
+                    rounds: int = 2) -> tuple[Similarity, np.ndarray]:
+    """Similarity taking landmarks ``src`` (L, 3) onto ``dst`` (L, 3), robust to bad pairs.
+
+    Fits on all finite pairs, then ``rounds`` times keeps the pairs whose residual is at most
+    the ``trim_percentile``-th percentile and re-fits. Returns the transform and the (L,) bool
+    inlier mask of the last fit.
+    """
+    ok = np.isfinite(src).all(1) & np.isfinite(dst).all(1)
+    if ok.sum() < 4:
+        raise LandmarkError(f"need at least 4 valid landmark pairs to align, found {ok.sum()}")
+    keep = ok.copy()
+    tf = umeyama(src[keep], dst[keep])
+    for _ in range(rounds):
+        res = np.full(len(src), np.inf)
+        res[ok] = np.linalg.norm(tf.apply(src[ok]) - dst[ok], axis=1)
+        thr = np.percentile(res[ok], trim_percentile)
+        keep = ok & (res <= thr)
+        if keep.sum() < 4:
+            break
+        tf = umeyama(src[keep], dst[keep])
+    return tf, keep
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry helpers
+# --------------------------------------------------------------------------------------------
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) of triangles (F, 3)."""
+    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                  vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    vn = np.zeros_like(vertices)
+    for c in range(3):
+        np.add.at(vn, faces[:, c], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+
+
+def uniform_laplacian(faces: np.ndarray, n: int) -> sp.csr_matrix:
+    """(n, n) one-ring operator L = I - D^-1 A, so (L d)_i = d_i - mean_{j in N(i)} d_j."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    adj.data[:] = 1.0
+    deg = np.asarray(adj.sum(1)).ravel()
+    inv = np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)
+    return (sp.identity(n, format="csr") - sp.diags(inv) @ adj).tocsr()
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Area-uniform samples of a triangle mesh: points (S, 3) and unit face normals (S, 3).
+
+    Every vertex is included too, so coarse meshes keep their corners.
+    """
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    fn = np.cross(b - a, c - a)
+    area = np.linalg.norm(fn, axis=1)
+    good = area > 0
+    fid = rng.choice(np.flatnonzero(good), size=count, p=area[good] / area[good].sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    flip = r1 + r2 > 1
+    r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
+    pts = a[fid] + r1[:, None] * (b[fid] - a[fid]) + r2[:, None] * (c[fid] - a[fid])
+    nrm = fn[fid] / area[fid, None]
+    vn = vertex_normals(vertices, faces)
+    used = np.unique(faces)
+    return np.concatenate([pts, vertices[used]]), np.concatenate([nrm, vn[used]])
+
+
+def _densify(poly: np.ndarray, steps: int = 6) -> np.ndarray:
+    """Polyline (P, 3) -> points every 1/steps of each segment ((P-1)*steps+1, 3)."""
+    t = np.linspace(0, 1, steps, endpoint=False)[None, :, None]
+    seg = poly[:-1, None] + t * (poly[1:, None] - poly[:-1, None])
+    return np.concatenate([seg.reshape(-1, 3), poly[-1:]])
+
+
+def seam_labels(points: np.ndarray, landmarks: np.ndarray, up: np.ndarray,
+                seams: dict[str, tuple[Sequence[int], Sequence[int]]],
+                radius: dict[str, float] | float, dead_zone: float = 0.0) -> np.ndarray:
+    """Side labels (P,) int64 of ``points`` (P, 3) around each seam: 2*s+1 above, 2*s+2 below
+    seam s (its curve runs through the midpoints of paired upper/lower ``landmarks`` (L, 3)),
+    0 when farther than ``radius`` from every seam or within ``dead_zone`` of it along ``up``.
+    """
+    labels = np.zeros(len(points), np.int64)
+    best = np.full(len(points), np.inf)
+    for s, (name, (upper, lower)) in enumerate(seams.items()):
+        mid = 0.5 * (landmarks[list(upper)] + landmarks[list(lower)])
+        if not np.isfinite(mid).all():
+            continue
+        curve = _densify(mid)
+        dist, idx = cKDTree(curve).query(points)
+        r = radius[name] if isinstance(radius, dict) else radius
+        height = (points - curve[idx]) @ up
+        take = (dist < r) & (dist < best)
+        best[take] = dist[take]
+        lab = np.where(height > 0, 2 * s + 1, 2 * s + 2)
+        lab[np.abs(height) <= dead_zone] = 0
+        labels[take] = lab[take]
+    return labels
+
+
+def compatible_query(query: np.ndarray, query_normals: np.ndarray, query_labels: np.ndarray,
+                     points: np.ndarray, normals: np.ndarray, labels: np.ndarray, k: int = 8,
+                     min_dot: float = 0.3, trees: dict | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest of ``points`` (S, 3) to each ``query`` (Q, 3) among those with a compatible
+    side label (equal, or either 0) and normal dot > ``min_dot``, out of the k nearest.
+
+    Returns (Q,) int64 indices (-1 where none qualifies) and (Q,) distances (inf there).
+    ``trees`` caches the per-label KD-trees between calls on the same ``points``.
+    """
+    trees = {} if trees is None else trees
+    out_i = np.full(len(query), -1, np.int64)
+    out_d = np.full(len(query), np.inf)
+    for lab in np.unique(query_labels):
+        sel = np.flatnonzero(query_labels == lab)
+        if lab not in trees:
+            cand = np.flatnonzero((labels == lab) | (labels == 0) | (lab == 0))
+            trees[lab] = (cKDTree(points[cand]), cand)
+        tree, cand = trees[lab]
+        kk = min(k, len(cand))
+        d, j = tree.query(query[sel], k=kk)
+        d, j = d.reshape(len(sel), kk), cand[j.reshape(len(sel), kk)]
+        ok = np.einsum("qkc,qc->qk", normals[j], query_normals[sel]) > min_dot
+        first = np.argmax(ok, axis=1)
+        has = ok[np.arange(len(sel)), first]
+        out_i[sel[has]] = j[has, first[has]]
+        out_d[sel[has]] = d[has, first[has]]
+    return out_i, out_d
+
+
+# --------------------------------------------------------------------------------------------
+# Non-rigid fitting
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class FitConfig:
+    """Weights and schedule of ``fit_template`` (lengths in ICT centimetres)."""
+
+    stiffness: tuple[float, ...] = (200.0, 60.0, 20.0, 8.0, 3.0, 1.5, 1.0, 1.0)
+    """Smoothing weight lam of each solve (one correspondence update per entry)."""
+    refine_from: int = 6
+    """Solves from this index on use the dense refinement sampling."""
+    samples: int = 120_000
+    refine_samples: int = 250_000
+    w_surf: float = 1.0
+    w_rev: float = 0.3
+    rev_samples: int = 40_000
+    w_lm: float = 5.0
+    w_prop: float = 2.0
+    """Weight of the spread landmark residual; multiplied by ``prop_decay`` every solve."""
+    prop_decay: float = 0.5
+    prop_sigma: float = 1.5
+    trim_percentile: float = 95.0
+    max_dist: float = 3.0
+    min_dot: float = 0.3
+    seed: int = 0
+
+
+@dataclass
+class TemplateAnchors:
+    """Landmarks on the ICT template as sparse vertex combinations: ids (L, 3) int64 vertex
+    ids, weights (L, 3) float64 (barycentrics; one-hot for vertex landmarks)."""
+
+    ids: np.ndarray
+    weights: np.ndarray
+
+    @classmethod
+    def from_vertices(cls, ids: np.ndarray) -> "TemplateAnchors":
+        ids = np.asarray(ids, np.int64)
+        return cls(np.repeat(ids[:, None], 3, 1), np.tile([1.0, 0.0, 0.0], (len(ids), 1)))
+
+    @classmethod
+    def from_faces(cls, triangles: np.ndarray, face: np.ndarray, bary: np.ndarray
+                   ) -> "TemplateAnchors":
+        ok = face >= 0
+        ids = triangles[np.where(ok, face, 0)]
+        return cls(ids, np.where(ok[:, None], bary, np.nan))
+
+    def evaluate(self, vertices: np.ndarray) -> np.ndarray:
+        """(N, 3) -> (L, 3) landmark positions (NaN where the anchor is missing)."""
+        return np.einsum("lkc,lk->lc", vertices[self.ids], self.weights)
+
+
+def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors,
+                 target_vertices: np.ndarray, target_faces: np.ndarray,
+                 target_landmarks: np.ndarray, landmark_mask: np.ndarray,
+                 seams: dict, config: FitConfig = FitConfig()) -> np.ndarray:
+    """Non-rigidly fit the region mesh ``template`` (R, 3) / ``tri`` to the target surface
+    (already in the template's frame). Returns fitted vertices (R, 3) float64.
+
+    anchors: landmarks on the region mesh; target_landmarks (L, 3) their aligned targets;
+    landmark_mask (L,) which pairs to use. seams: as ``MEDIAPIPE_SEAMS``.
+    """
+    rng = np.random.default_rng(config.seed)
+    n = len(template)
+    up = np.array([0.0, 1.0, 0.0])
+    lap = uniform_laplacian(tri, n)
+    ltl = (lap.T @ lap).tocsr()
+    use = landmark_mask & np.isfinite(target_landmarks).all(1) & np.isfinite(
+        anchors.weights).all(1)
+    lm_ids, lm_w, lm_p = anchors.ids[use], anchors.weights[use], target_landmarks[use]
+    rows = np.repeat(np.arange(len(lm_ids)), 3)
+    bmat = sp.csr_matrix((lm_w.ravel(), (rows, lm_ids.ravel())), shape=(len(lm_ids), n))
+    btb = (bmat.T @ bmat).tocsr() * config.w_lm
+    btp = bmat.T @ lm_p * config.w_lm
+
+    # Side labels are fixed: from template landmarks on the template, target ones on target.
+    tmpl_lm = anchors.evaluate(template)
+    tmpl_lab = seam_labels(template, tmpl_lm, up, seams, SEAM_RADIUS)
+    samp = {}
+    for key, count in (("coarse", config.samples), ("dense", config.refine_samples)):
+        pts, nrm = sample_surface(target_vertices, target_faces, count, rng)
+        samp[key] = (pts, nrm, seam_labels(pts, target_landmarks, up, seams, SEAM_RADIUS), {})
+    rev_pick = rng.choice(len(samp["coarse"][0]), min(config.rev_samples,
+                                                       len(samp["coarse"][0])), replace=False)
+
+    v = template.copy()
+    w_prop = config.w_prop
+    for it, lam in enumerate(config.stiffness):
+        pts, nrm, lab, trees = samp["dense" if it >= config.refine_from else "coarse"]
+        vn = vertex_normals(v, tri)
+        # Forward: each template vertex -> nearest compatible target sample, point-to-plane.
+        j, dist = compatible_query(v, vn, tmpl_lab, pts, nrm, lab, min_dot=config.min_dot,
+                                   trees=trees)
+        ok = j >= 0
+        thr = min(np.percentile(dist[ok], config.trim_percentile), config.max_dist) \
+            if ok.any() else 0.0
+        ok &= dist <= thr
+        jj = np.where(ok, j, 0)
+        off = np.einsum("rc,rc->r", v - pts[jj], nrm[jj])
+        corr = v - off[:, None] * nrm[jj]
+        w = np.where(ok, config.w_surf, 0.0)
+        diag = w.copy()
+        rhs = w[:, None] * corr
+        # Reverse: target samples -> nearest compatible template vertex, lower weight.
+        rp, rn, rl = pts[rev_pick % len(pts)], nrm[rev_pick % len(pts)], lab[rev_pick % len(pts)]
+        i, rdist = compatible_query(rp, rn, rl, v, vn, tmpl_lab, min_dot=config.min_dot)
+        rok = i >= 0
+        if rok.any():
+            rthr = min(np.percentile(rdist[rok], config.trim_percentile), config.max_dist)
+            rok &= rdist <= rthr
+            diag += config.w_rev * np.bincount(i[rok], minlength=n)
+            for c in range(3):
+                rhs[:, c] += config.w_rev * np.bincount(i[rok], rp[rok, c], minlength=n)
+        # Landmarks: exact anchors plus their residual spread with a decaying Gaussian.
+        if w_prop > 0 and len(lm_ids):
+            resid = lm_p - np.einsum("lkc,lk->lc", v[lm_ids], lm_w)
+            src = np.einsum("lkc,lk->lc", template[lm_ids], lm_w)
+            d2 = ((template[:, None, :] - src[None]) ** 2).sum(-1)
+            g = np.exp(-0.5 * d2 / config.prop_sigma ** 2)
+            gs = g.sum(1)
+            field_ = (g @ resid) / np.maximum(gs, 1e-9)[:, None]
+            wp = w_prop * np.minimum(gs, 1.0)
+            diag += wp
+            rhs += wp[:, None] * (v + field_)
+            w_prop *= config.prop_decay
+        a = sp.diags(diag) + lam * ltl + btb
+        b = rhs + lam * (ltl @ template) + btp
+        v = _solve(a.tocsc(), b)
+    return v
+
+
+def _solve(a: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
+    """Solve the SPD system a x = b for (R, 3) right-hand sides."""
+    lu = spla.splu(a, permc_spec="COLAMD")
+    return lu.solve(np.ascontiguousarray(b))
+
+
+# --------------------------------------------------------------------------------------------
+# Transfer
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class TransferConfig:
+    """Gaussian transfer settings (ICT centimetres)."""
+
+    k: int = 8
+    sigma: float = 0.25
+    max_dist: float = 1.5
+    min_dot: float = 0.0
+    eye_mask_radius: float = 3.0
+    """Eye controls move only target vertices within this distance of their eye's seam."""
+
+
+def transfer_deltas(target: np.ndarray, target_normals: np.ndarray, target_labels: np.ndarray,
+                    source: np.ndarray, source_normals: np.ndarray, source_labels: np.ndarray,
+                    deltas: np.ndarray, config: TransferConfig = TransferConfig()) -> np.ndarray:
+    """Gaussian interpolation of ``deltas`` (K, R, 3) on ``source`` (R, 3) onto ``target``
+    (V, 3): weights exp(-d^2 / 2 sigma^2) over the k nearest label- and normal-compatible
+    source vertices within ``max_dist``; zero where none is. Returns (K, V, 3) float32.
+    """
+    wsum = np.zeros((len(target), config.k))
+    idx = np.zeros((len(target), config.k), np.int64)
+    for lab in np.unique(target_labels):
+        sel = np.flatnonzero(target_labels == lab)
+        cand = np.flatnonzero((source_labels == lab) | (source_labels == 0) | (lab == 0))
+        kk = min(config.k, len(cand))
+        d, j = cKDTree(source[cand]).query(target[sel], k=kk)
+        d, j = d.reshape(len(sel), kk), cand[j.reshape(len(sel), kk)]
+        dots = np.einsum("qkc,qc->qk", source_normals[j], target_normals[sel])
+        # Nearest distance sets the scale, so coarse or far-off points still interpolate.
+        w = np.exp(-0.5 * (d ** 2 - d[:, :1] ** 2) / config.sigma ** 2)
+        w *= (dots > config.min_dot) & (d <= config.max_dist)
+        wsum[sel, :kk], idx[sel, :kk] = w, j
+    norm = wsum.sum(1, keepdims=True)
+    wsum = np.where(norm > 0, wsum / np.maximum(norm, 1e-12), 0.0)
+    out = np.einsum("vk,nvkc->nvc", wsum, deltas[:, idx, :])
+    return out.astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry point
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class TransferResult:
+    """deltas: (K, V, 3) float32 in the target's units and frame, one per ``names`` entry.
+    fitted_ict: (N, 3) float64 fitted ICT neutral in the target's frame (unfitted parts follow
+    the similarity only). to_ict: the target -> ICT similarity. timings: seconds per stage."""
+
+    deltas: np.ndarray
+    names: tuple[str, ...]
+    fitted_ict: np.ndarray
+    to_ict: Similarity
+    landmark_inliers: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _seams_for(count: int) -> dict:
+    if count == 478:
+        return MEDIAPIPE_SEAMS
+    if count == 68:
+        return MULTIPIE_SEAMS
+    return {}
+
+
+def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
+              names: Sequence[str], ict_neutral: np.ndarray, ict_deltas: np.ndarray,
+              radius: float) -> np.ndarray:
+    """(K, V) float mask: for eyelid controls, 1 within ``radius`` of the eye seam that the
+    control moves (picked by where its ICT delta is largest), smoothly 0 beyond 1.5 radius."""
+    mask = np.ones((len(names), len(target_ict)))
+    eyes = {k: v for k, v in seams.items() if k.startswith("eye")}
+    if not eyes:
+        return mask
+    curves = {}
+    for k, (upper, lower) in eyes.items():
+        mid = 0.5 * (landmarks[list(upper)] + landmarks[list(lower)])
+        if np.isfinite(mid).all():
+            curves[k] = _densify(mid)
+    if not curves:
+        return mask
+    for c, name in enumerate(names):
+        if not name.startswith("eye") or name.startswith("eyeLook"):
+            continue
+        peak = ict_neutral[np.argmax(np.linalg.norm(ict_deltas[c], axis=1))]
+        eye = min(curves, key=lambda k: np.linalg.norm(curves[k] - peak, axis=1).min())
+        d, _ = cKDTree(curves[eye]).query(target_ict)
+        mask[c] = np.clip((1.5 * radius - d) / (0.5 * radius), 0.0, 1.0)
+    return mask
+
+
+def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
+                     target_landmarks: Any, ict: Any,
+                     controls_: Sequence[str] = controls.LEARNED,
+                     template_anchors: TemplateAnchors | None = None,
+                     fit_config: FitConfig = FitConfig(),
+                     transfer_config: TransferConfig = TransferConfig(),
+                     trim_percentile: float = 80.0) -> TransferResult:
+    """Rig a neutral target mesh with ICT's expressions (paper App. A).
+
+    Args:
+        target_vertices: (V, 3) welded target vertices, any units and rigid pose.
+        target_faces: (F, 3) int triangles.
+        target_landmarks: a ``LandmarkSet`` or (L, 3) points (NaN where missing) that
+            correspond to ``template_anchors``.
+        ict: an ``ICTModel`` (neutral (N, 3) cm, triangles, expressions (53, N, 3)).
+        controls_: ICT names of the controls to transfer, in output order.
+        template_anchors: the same L landmarks on the ICT neutral; default: the cached
+            MediaPipe-478 embedding of the ICT neutral (``ict_landmark_anchors``).
+    Returns:
+        TransferResult with deltas (K, V, 3) float32 in the target's units and frame.
+    """
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    verts = np.asarray(target_vertices, np.float64)
+    faces = np.asarray(target_faces, np.int64)
+    if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise InputError(f"target must be (V, 3) vertices and (F, 3) faces, got {verts.shape} "
+                         f"and {faces.shape}")
+    pts = np.asarray(getattr(target_landmarks, "points", target_landmarks), np.float64)
+    if template_anchors is None:
+        template_anchors = ict_landmark_anchors(ict)
+    if len(pts) != len(template_anchors.ids):
+        raise InputError(f"{len(pts)} target landmarks for {len(template_anchors.ids)} "
+                         "template landmarks")
+    names = tuple(controls_)
+    unknown = [n for n in names if n not in controls.ICT_NAMES]
+    if unknown:
+        raise InputError(f"unknown controls: {', '.join(unknown)}")
+    seams = _seams_for(len(pts))
+
+    lo, hi = FIT_REGION
+    region = np.arange(lo, hi + 1)
+    neutral = np.asarray(ict.neutral, np.float64)
+    tris = np.asarray(ict.triangles, np.int64)
+    tri = tris[(tris <= hi).all(1) & (tris >= lo).all(1)] - lo
+    tmpl = neutral[region]
+    if (template_anchors.ids > hi).any():
+        raise DataError("template landmarks must lie on the ICT face/head region")
+
+    # 1. similarity: target -> ICT frame.
+    tmpl_lm = template_anchors.evaluate(neutral)
+    to_ict, inliers = align_landmarks(pts, tmpl_lm, trim_percentile)
+    tv = to_ict.apply(verts)
+    tlm = to_ict.apply(pts)
+    timings["align"] = time.perf_counter() - t0
+
+    # 2. non-rigid fit (+ refinement).
+    t1 = time.perf_counter()
+    fitted = fit_template(tmpl, tri, template_anchors, tv, faces, tlm, inliers, seams,
+                          fit_config)
+    timings["fit"] = time.perf_counter() - t1
+
+    # 3. blendshape-preserving identity deformation: deltas are ICT's, on the fitted neutral.
+    t2 = time.perf_counter()
+    kidx = [controls.ICT_NAMES.index(n) for n in names]
+    dk = np.asarray(ict.expressions, np.float32)[kidx][:, lo:hi + 1]
+
+    # 4. transfer to the target topology + semantic corrections.
+    up = np.array([0.0, 1.0, 0.0])
+    fit_lm = template_anchors.evaluate(np.concatenate([fitted, neutral[hi + 1:]]))
+    src_lab = seam_labels(fitted, fit_lm, up, seams, SEAM_RADIUS)
+    tgt_lab = seam_labels(tv, tlm, up, seams, SEAM_RADIUS)
+    out = transfer_deltas(tv, vertex_normals(tv, faces), tgt_lab, fitted,
+                          vertex_normals(fitted, tri), src_lab, dk, transfer_config)
+    out *= _eye_mask(tv, tlm, seams, names, tmpl, dk, transfer_config.eye_mask_radius
+                     )[..., None].astype(np.float32)
+    back = to_ict.inverse()
+    out = back.apply_vectors(out).astype(np.float32)
+    full = neutral.copy()
+    full[region] = fitted
+    full[hi + 1:] = neutral[hi + 1:]
+    timings["transfer"] = time.perf_counter() - t2
+    timings["total"] = time.perf_counter() - t0
+    return TransferResult(out, names, back.apply(full), to_ict, inliers, timings)
+
+
+def ict_landmark_anchors(ict: Any) -> TemplateAnchors:
+    """The ICT neutral's MediaPipe-478 landmark embedding (detector run once, then cached)."""
+    raise LandmarkError("the ICT MediaPipe-478 embedding needs toporig_cli.landmarks."
+                        "detect_landmarks, which is not available yet; pass template_anchors")
