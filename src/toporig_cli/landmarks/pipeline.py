@@ -8,7 +8,9 @@ faces/barycentrics index the given ``faces``.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +21,10 @@ from toporig_cli.landmarks.orient import find_orientation, score_landmarks
 from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh,
                                           head_frame, render)
 from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet
+
+if TYPE_CHECKING:
+    from toporig_cli.core.asset import Asset
+    from toporig_cli.core.weld import WeldedMesh
 
 FRONT_SIZE = 512
 SIDE_SIZE = 320
@@ -38,12 +44,16 @@ class LandmarkDetection:
         front: the frontal render.
         front_pixels: (478, 2) float64 landmark pixels detected on ``front``.
         tried: description of the orientation candidates tried.
+        target: the prepared mesh (for re-rendering, e.g. a sharper preview).
+        shading: the colour keyword arguments the renders used.
     """
 
     landmarks: LandmarkSet
     front: RenderResult
     front_pixels: np.ndarray
     tried: list[str]
+    target: RayTarget | None = None
+    shading: dict | None = None
 
 
 def _unit(v, name: str) -> np.ndarray:
@@ -122,7 +132,7 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
                             confidence=np.clip(lift.cos, 0.0, 1.0), up=up_v, forward=fwd_v,
                             head_height=float(heights.max() - heights.min()))
     return LandmarkDetection(landmarks=landmarks, front=front, front_pixels=lm[:, :2],
-                             tried=tried)
+                             tried=tried, target=target, shading=shading)
 
 
 def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray | None = None,
@@ -145,4 +155,119 @@ def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray 
                                  vertex_colors=vertex_colors, uv=uv, texture=texture).landmarks
 
 
-__all__ = ["Camera", "LandmarkDetection", "detect_landmarks", "detect_landmarks_full"]
+def asset_shading(asset: "Asset", welded: "WeldedMesh") -> dict:
+    """Colours for rendering a welded asset: ``vertex_colors`` (V, 4) averaged over split copies
+    when any primitive has colours, and the base-colour ``texture`` of the material covering
+    most triangles with per-face-corner ``uv`` (F, 3, 2) (NaN on faces of other materials).
+    Returns keyword arguments for ``render``/``detect_landmarks``."""
+    out: dict = {}
+    prims = asset.primitives
+    n = len(welded.vertices)
+    if any(p.colors is not None for p in prims):
+        acc, cnt = np.zeros((n, 4)), np.zeros(n)
+        for p, cmap in zip(prims, welded.corner_maps):
+            col = p.colors if p.colors is not None else np.broadcast_to(
+                np.asarray(asset.materials[p.material].base_color if p.material is not None
+                           and p.material < len(asset.materials) else (0.8, 0.8, 0.8, 1.0)),
+                (len(cmap), 4))
+            for c in range(4):
+                acc[:, c] += np.bincount(cmap, col[:, c], n)
+            cnt += np.bincount(cmap, minlength=n)
+        out["vertex_colors"] = acc / np.maximum(cnt, 1)[:, None]
+    textured = [i for i, m in enumerate(asset.materials) if m.texture]
+    if textured:
+        tris = {i: sum(len(p.triangles) for p in prims if p.material == i and p.uv is not None)
+                for i in textured}
+        best = max(tris, key=tris.get)
+        image = _decode_image(asset.materials[best].texture) if tris[best] else None
+        if image is not None:
+            corners, keep_all = [], []
+            for p, cmap in zip(prims, welded.corner_maps):
+                f = cmap[p.triangles]
+                keep_all.append((f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2]))
+                if p.material == best and p.uv is not None:
+                    uv = np.c_[p.uv[:, 0], 1.0 - p.uv[:, 1]]  # glTF (v down) -> v up
+                    corners.append(uv[p.triangles])
+                else:
+                    corners.append(np.full((len(p.triangles), 3, 2), np.nan))
+            corner_uv = np.concatenate(corners)[np.concatenate(keep_all)]
+            if len(corner_uv) == len(welded.faces):
+                out["uv"], out["texture"] = corner_uv, image
+    return out
+
+
+def preview_image(detection: LandmarkDetection, scale: int = 2) -> np.ndarray:
+    """The frontal render (re-rendered at ``scale`` x its size) with the lifted landmarks drawn: green dots
+    (brighter = more frontal hit), red crosses at the 2D detections of landmarks not found.
+    Returns (H, W, 3) uint8 RGB."""
+    import cv2
+
+    cam = detection.front.camera
+    if detection.target is not None and scale != 1:
+        big = cam.resized(cam.width * scale, cam.height * scale)
+        rgb = render(None, None, big, target=detection.target, **(detection.shading or {})).rgb
+    else:
+        rgb = cv2.resize(detection.front.rgb, None, fx=scale, fy=scale,
+                         interpolation=cv2.INTER_LINEAR)
+    img = np.ascontiguousarray(rgb[:, :, ::-1])
+    lm = detection.landmarks
+    pix = detection.front.camera.project(np.nan_to_num(lm.points)) * scale
+    for (u, v), ok, conf in zip(pix, lm.valid, lm.confidence):
+        if ok and np.isfinite(u) and np.isfinite(v):
+            g = int(140 + 115 * conf)
+            cv2.circle(img, (int(round(u)), int(round(v))), max(1, scale), (0, g, 0), -1,
+                       lineType=cv2.LINE_AA)
+    for (u, v) in detection.front_pixels[~lm.valid] * scale:
+        cv2.drawMarker(img, (int(round(u)), int(round(v))), (0, 0, 255), cv2.MARKER_CROSS,
+                       3 * scale, 1)
+    return img[:, :, ::-1].copy()
+
+
+def landmarks_json_text(landmarks: LandmarkSet) -> str:
+    """``LandmarkSet.to_json`` as text with one landmark row per line (easy to edit by hand)."""
+    obj = landmarks.to_json()
+    parts = []
+    for key, val in obj.items():
+        if isinstance(val, list) and val and (isinstance(val[0], list) or val[0] is None
+                                              or key in ("face", "confidence")):
+            rows = ",\n  ".join(json.dumps(r) for r in val)
+            parts.append(f" {json.dumps(key)}: [\n  {rows}\n ]")
+        else:
+            parts.append(f" {json.dumps(key)}: {json.dumps(val)}")
+    return "{\n" + ",\n".join(parts) + "\n}\n"
+
+
+def encode_png(rgb: np.ndarray) -> bytes:
+    """(H, W, 3) uint8 RGB -> PNG bytes."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
+    if not ok:
+        raise LandmarkError("could not encode the preview PNG")
+    return buf.tobytes()
+
+
+def _decode_image(data: bytes) -> np.ndarray | None:
+    """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB, or None if undecodable."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return None if img is None else img[:, :, ::-1].copy()
+
+
+def detect_asset_landmarks(asset: "Asset", welded: "WeldedMesh | None" = None, *,
+                           up: np.ndarray | None = None, forward: np.ndarray | None = None
+                           ) -> LandmarkDetection:
+    """``detect_landmarks_full`` on an asset's welded mesh, shaded with its texture or vertex
+    colours when it has them; faces/barycentrics index ``welded.faces``."""
+    if welded is None:
+        from toporig_cli.core.weld import weld
+
+        welded = weld(asset)
+    return detect_landmarks_full(welded.vertices, welded.faces, up=up, forward=forward,
+                                 **asset_shading(asset, welded))
+
+
+__all__ = ["Camera", "LandmarkDetection", "asset_shading", "detect_asset_landmarks",
+           "detect_landmarks", "detect_landmarks_full", "encode_png",
+           "landmarks_json_text", "preview_image"]

@@ -259,8 +259,9 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
         faces: (F, 3) triangles (ignored when ``target`` is given).
         camera: the view; ``width``/``height`` override its image size.
         vertex_colors: optional (V, 3|4) colours, uint8 or float in [0, 1].
-        uv: optional (V, 2) per-vertex texture coordinates (OpenGL convention, v up) used with
-            ``texture`` (Ht, Wt, 3|4) uint8 or float; sampled bilinearly.
+        uv: optional texture coordinates (OpenGL convention, v up), per vertex (V, 2) or per
+            face corner (F, 3, 2) (NaN: untextured face), used with ``texture`` (Ht, Wt, 3|4)
+            uint8 or float, sampled bilinearly.
         target: a prepared ``RayTarget`` to reuse its BVH across renders.
     Returns:
         RenderResult; shading is ambient + Lambert from a light at the camera.
@@ -289,8 +290,14 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
     normal[hit] = n
 
     if texture is not None and uv is not None:
-        tuv = np.einsum("nk,nkc->nc", bh, np.asarray(uv, np.float64)[fidx])
-        color = sample_texture(texture, tuv)
+        uv = np.asarray(uv, np.float64)
+        corner_uv = uv[face[hit]] if uv.ndim == 3 else uv[fidx]  # (N_hit, 3, 2)
+        tuv = np.einsum("nk,nkc->nc", bh, corner_uv)
+        textured = np.isfinite(tuv).all(1)
+        color = np.broadcast_to(np.asarray(base_color, np.float64), (len(hit), 3)).copy()
+        if vertex_colors is not None:
+            color = np.einsum("nk,nkc->nc", bh, _unit_colors(vertex_colors)[:, :3][fidx])
+        color[textured] = sample_texture(texture, tuv[textured])
     elif vertex_colors is not None:
         vc = _unit_colors(vertex_colors)[:, :3]
         color = np.einsum("nk,nkc->nc", bh, vc[fidx])
