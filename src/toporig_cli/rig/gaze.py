@@ -1,0 +1,474 @@
+"""Rigid eye gaze (App. C): find the eyeballs, fit spheres, rotate them for the 8 eyeLook controls.
+
+The network never predicts gaze (AU12-AU19). Each eye's layers (sclera, iris, cornea, whatever
+separate components an asset uses) are grouped, a sphere fit gives the rotation centre and
+radius, and each eyeLook control is a rigid rotation of that eye's vertices about the centre.
+An eye fused into the face surface, or missing, gets an inserted eyeball (``insert_eyeball``).
+
+Dimension letters: V welded vertices, n vertices of one eye, L = 478 landmarks.
+
+Left/right: ``_L`` is the subject's left. The side of an eye is decided geometrically, from the
+head axes (subject's left = up x forward; ICT: Y-up, +Z forward, left = +X), never from the
+MediaPipe index, so a mirrored detector cannot swap the eyes. The index pairing used to group
+the landmarks of one eye is MediaPipe's own (``face_landmarker.py``): iris 468-472 belong to the
+eye with corners 33/133 (MediaPipe's "right"), iris 473-477 to the eye with corners 362/263.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from toporig_cli.core.asset import Material
+from toporig_cli.core.weld import WeldedMesh
+from toporig_cli.errors import LandmarkError
+from toporig_cli.landmarks.schema import LandmarkSet
+from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes, uv_sphere, vertex_normals
+
+EYE_LANDMARKS: tuple[dict[str, tuple[int, ...]], ...] = (
+    {"iris": (468,), "ring": (469, 470, 471, 472), "corners": (33, 133), "lids": (159, 145)},
+    {"iris": (473,), "ring": (474, 475, 476, 477), "corners": (362, 263), "lids": (386, 374)},
+)
+NOSE_TIP = 1
+
+DEFAULT_GAZE_MAX_DEG: dict[str, float] = {"up": 25.0, "down": 30.0, "in": 30.0, "out": 35.0}
+"""Maximum rotation of each eyeLook control at weight 1, degrees. Human saccade ranges are larger
+(~45-50 deg), but beyond ~30 deg the iris hides under the lids of an unrigged lid, so these keep
+the iris visible; override per direction (``parse_gaze_max_deg``)."""
+
+EYEBALL_RADIUS_PER_EYE_WIDTH = 0.45
+"""Inserted eyeball radius / eye-corner distance. Adults: eyeball radius ~12 mm, palpebral
+fissure ~27-30 mm, so 0.40-0.45 (ICT's own eyes measure 1.50 cm against 68-landmark corners
+2.69 cm apart = 0.56, its corner landmarks sit inside the canthi)."""
+
+SCLERA_COLOR = (0.93, 0.91, 0.88, 1.0)
+IRIS_COLOR = (0.35, 0.25, 0.15, 1.0)
+PUPIL_COLOR = (0.02, 0.02, 0.02, 1.0)
+IRIS_ANGLE_DEG = 33.0  # iris half-angle seen from the eyeball centre (11.7 mm iris, 12 mm ball)
+PUPIL_ANGLE_DEG = 12.0
+
+_NEGLIGIBLE = 1e-9
+
+
+@dataclass
+class Eye:
+    """One eye.
+
+    Attributes:
+        side: "left" or "right" (the subject's).
+        vertices: (n,) int64 welded vertex ids of the eye's layers (empty if inserted).
+        components: ids of the welded components grouped into this eye.
+        center: (3,) rotation centre.
+        radius: eyeball radius.
+        iris_center: (3,) neutral iris-centre position p (the iris landmark, or the front of
+            the eyeball when it was not found).
+        fused: True when no separate eye geometry was found and an eyeball was inserted.
+        fit_rms: RMS sphere-fit residual over the inlier vertices (0 for inserted eyes).
+        extras: added parts that rotate with the eye (the inserted eyeball, or a sclera
+            backing behind a partial eye).
+    """
+
+    side: str
+    vertices: np.ndarray
+    components: tuple[int, ...]
+    center: np.ndarray
+    radius: float
+    iris_center: np.ndarray
+    fused: bool = False
+    fit_rms: float = 0.0
+    extras: list[ExtraPrimitive] = field(default_factory=list)
+
+    @property
+    def suffix(self) -> str:
+        return "_L" if self.side == "left" else "_R"
+
+
+# ---------------------------------------------------------------------------------------------
+# Sphere fit and rotations (pure math).
+
+
+def fit_sphere(points: np.ndarray, trim: float = 0.15, iterations: int = 2
+               ) -> tuple[np.ndarray, float, float]:
+    """Least-squares sphere through (n, 3) points, then refit on the ``1 - trim`` best points.
+
+    The algebraic fit |x|^2 = 2 c.x + (r^2 - |c|^2) is linear; trimming drops bulges (a cornea)
+    and stray vertices. Returns centre (3,), radius and the RMS of |x - c| - r over the points
+    kept in the last round.
+    """
+    pts = np.asarray(points, float)
+    if len(pts) < 4:
+        raise ValueError(f"a sphere needs at least 4 points, got {len(pts)}")
+    keep = np.ones(len(pts), bool)
+    for it in range(iterations + 1):
+        p = pts[keep]
+        a = np.c_[2 * p, np.ones(len(p))]
+        sol, *_ = np.linalg.lstsq(a, (p ** 2).sum(1), rcond=None)
+        center = sol[:3]
+        radius = float(np.sqrt(max(sol[3] + center @ center, 0.0)))
+        res = np.abs(np.linalg.norm(pts - center, axis=1) - radius)
+        if it < iterations and trim > 0:
+            keep = res <= np.quantile(res, 1.0 - trim)
+            if keep.sum() < 4:
+                break
+    rms = float(np.sqrt(np.mean(res[keep] ** 2)))
+    return center, radius, rms
+
+
+def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation taking unit u to unit v (Rodrigues, App. C):
+    k = u x v, s = |k|, c = u.v, R = I + [k]x + [k]x^2 (1 - c) / s^2; identity when s ~ 0."""
+    k = np.cross(u, v)
+    s = float(np.linalg.norm(k))
+    c = float(np.dot(u, v))
+    if s < _NEGLIGIBLE:
+        if c > 0:
+            return np.eye(3)
+        # antiparallel: half-turn about any axis orthogonal to u
+        axis = np.cross(u, [1.0, 0, 0] if abs(u[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + kx + kx @ kx * ((1 - c) / s ** 2)
+
+
+def gaze_rotation(u: np.ndarray, direction: np.ndarray, radius: float, max_deg: float,
+                  displacement: float | None = None) -> tuple[np.ndarray, float]:
+    """The rotation of one gaze control (App. C).
+
+    Args:
+        u: (3,) unit neutral viewing direction (p - c) / |p - c|.
+        direction: (3,) the control's semantic direction (e.g. head up); only its part tangent
+            to the eyeball is used (a rotation cannot move the iris radially).
+        radius: eyeball radius r.
+        max_deg: theta_max.
+        displacement: requested tangent iris displacement s (default r sin theta_max, the
+            control at weight 1).
+    Returns:
+        R (3, 3) and theta (radians): s is clipped to +-r sin theta_max, theta = arcsin(s / r),
+        and v = cos(theta) u + sin(theta) t with t the unit tangent direction, i.e. the paper's
+        v = normalize(r u + dp_tan) with |dp_tan| = r tan(theta), so the iris turns by exactly
+        theta; R maps u to v by Rodrigues.
+    """
+    u = np.asarray(u, float) / np.linalg.norm(u)
+    d = np.asarray(direction, float)
+    tan = d - np.dot(d, u) * u
+    norm = float(np.linalg.norm(tan))
+    theta_max = np.radians(max_deg)
+    if norm < _NEGLIGIBLE or radius <= 0 or theta_max <= 0:
+        return np.eye(3), 0.0
+    tan /= norm
+    s = radius * np.sin(theta_max) if displacement is None else float(displacement)
+    s_bar = float(np.clip(s, -radius * np.sin(theta_max), radius * np.sin(theta_max)))
+    theta = float(np.arcsin(s_bar / radius))
+    if abs(theta) < _NEGLIGIBLE:
+        return np.eye(3), 0.0
+    v = np.cos(theta) * u + np.sin(theta) * tan
+    return rotation_between(u, v), theta
+
+
+def gaze_directions(side: str, up: np.ndarray, forward: np.ndarray) -> dict[str, np.ndarray]:
+    """Unit head-frame direction of each eyeLook control of one eye: "Up"/"Down" along +-up,
+    "In" toward the nose (the midline), "Out" away from it."""
+    left, u, _ = head_axes(up, forward)
+    outward = left if side == "left" else -left
+    return {"Up": u, "Down": -u, "In": -outward, "Out": outward}
+
+
+def gaze_targets(eye_vertices: np.ndarray, center: np.ndarray, radius: float,
+                 iris_center: np.ndarray, up: np.ndarray, forward: np.ndarray,
+                 max_deg: dict[str, float] | None = None, *, side: str
+                 ) -> dict[str, np.ndarray]:
+    """The four eyeLook targets of one eye as (n, 3) deltas of its (n, 3) vertex positions.
+
+    Args:
+        eye_vertices: (n, 3) world positions of everything that rotates with this eye.
+        center, iris_center: (3,) eyeball centre c and neutral iris centre p.
+        radius: eyeball radius r.
+        up, forward: (3,) head axes.
+        max_deg: {"up", "down", "in", "out"} -> theta_max in degrees (missing keys take
+            ``DEFAULT_GAZE_MAX_DEG``).
+        side: "left" or "right", the subject's side of this eye (names get _L / _R).
+    Returns:
+        {"eyeLookDown_L": (n, 3), "eyeLookIn_L": ..., "eyeLookOut_L": ..., "eyeLookUp_L": ...}.
+    """
+    if side not in ("left", "right"):
+        raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+    limits = {**DEFAULT_GAZE_MAX_DEG, **(max_deg or {})}
+    pts = np.asarray(eye_vertices, float)
+    c = np.asarray(center, float)
+    u = np.asarray(iris_center, float) - c
+    if np.linalg.norm(u) < _NEGLIGIBLE:
+        u = np.asarray(forward, float)
+    u = u / np.linalg.norm(u)
+    suffix = "_L" if side == "left" else "_R"
+    out = {}
+    for word, direction in gaze_directions(side, up, forward).items():
+        rot, _ = gaze_rotation(u, direction, radius, limits[word.lower()])
+        out[f"eyeLook{word}{suffix}"] = (pts - c) @ rot.T + c - pts
+    return {name: out[name] for name in sorted(out)}
+
+
+def eye_gaze_targets(eye: Eye, vertices: np.ndarray, up: np.ndarray, forward: np.ndarray,
+                     max_deg: dict[str, float] | None = None
+                     ) -> tuple[dict[str, np.ndarray], list[dict[str, np.ndarray]]]:
+    """Gaze targets of one ``Eye``: deltas of its welded vertices (n, 3) per control, taken
+    from the (V, 3) ``vertices``, and the same for each of ``eye.extras`` ((N_e, 3) each)."""
+    args = (eye.center, eye.radius, eye.iris_center, up, forward, max_deg)
+    welded = gaze_targets(vertices[eye.vertices], *args, side=eye.side)
+    extras = [gaze_targets(e.positions, *args, side=eye.side) for e in eye.extras]
+    return welded, extras
+
+
+def parse_gaze_max_deg(spec: str | None) -> dict[str, float]:
+    """Parse ``--gaze-max-deg``: "30" (every direction) or "up=25,down=30,in=30,out=35"."""
+    limits = dict(DEFAULT_GAZE_MAX_DEG)
+    if not spec:
+        return limits
+    try:
+        if "=" not in spec:
+            value = float(spec)
+            return {k: _check_deg(value) for k in limits}
+        for token in spec.split(","):
+            if not token.strip():
+                continue
+            key, value = token.split("=", 1)
+            key = key.strip().lower()
+            if key not in limits:
+                raise ValueError(f"unknown gaze direction {key!r} (use up, down, in, out)")
+            limits[key] = _check_deg(float(value))
+    except ValueError as exc:
+        raise ValueError(f"--gaze-max-deg {spec!r}: {exc}") from None
+    return limits
+
+
+def _check_deg(value: float) -> float:
+    if not (0.0 <= value <= 89.0):
+        raise ValueError(f"angle {value} is outside 0-89 degrees")
+    return value
+
+
+# ---------------------------------------------------------------------------------------------
+# Finding the eyes.
+
+
+def _valid(points: np.ndarray, ids: tuple[int, ...]) -> np.ndarray:
+    p = points[list(ids)]
+    return p[np.isfinite(p).all(1)]
+
+
+def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
+              source_colors: dict[int, tuple[float, float, float, float]] | None = None
+              ) -> list[Eye]:
+    """Locate both eyes: group their components, fit the spheres, insert missing eyeballs.
+
+    A welded component joins an eye when it is eyeball-like around that eye's iris landmark:
+    it is not the face surface (bbox diagonal under 2.5x the eye width), its vertices lie at
+    0.5-1.15 radii (median; max 1.3) from the sphere centre, and it is round about the viewing
+    axis (its directions from the centre are centred on that axis within 0.25 and spread
+    alike horizontally and vertically, ratio 0.5-2). Lashes (further out), lid-occlusion
+    and tear-line strips (elongated across the eye) and the caruncle (off-axis) fail this.
+    The sphere is fitted (trimmed least squares) to one component that passes the same test,
+    fits a sphere (RMS under 6% of r, r between 0.2 and 1.0 eye widths, the iris point 0.5-1.5
+    r from the centre) and covers the iris direction: a whole sphere (one with a back side)
+    before a partial one, then the largest radius (the outer sclera/cornea shell).
+
+    Args:
+        mesh: the welded world-space mesh.
+        landmarks: the head's landmarks (iris 468-477, eye corners 33/133/362/263, lids,
+            nose tip 1).
+        source_colors: optional {0 or 1: RGBA} iris colour per ``EYE_LANDMARKS`` entry for
+            inserted eyeballs (e.g. sampled from the texture at the iris landmarks).
+    Returns:
+        The eyes found, left first; an eye whose landmarks are all missing is left out.
+        Raises LandmarkError when neither eye has landmarks.
+    """
+    pts = landmarks.points
+    left, up, forward = head_axes(landmarks.up, landmarks.forward)
+    tree = cKDTree(mesh.vertices) if len(mesh.vertices) else None
+    labels = mesh.components
+    n_comp = mesh.num_components
+    lo = np.full((n_comp, 3), np.inf)
+    hi = np.full((n_comp, 3), -np.inf)
+    np.minimum.at(lo, labels, mesh.vertices)
+    np.maximum.at(hi, labels, mesh.vertices)
+    diag = np.linalg.norm(hi - lo, axis=1)
+
+    raw = []
+    for k, spec in enumerate(EYE_LANDMARKS):
+        iris = _valid(pts, spec["iris"])
+        ring = _valid(pts, spec["ring"])
+        corners = pts[list(spec["corners"])]
+        contour = _valid(pts, spec["corners"] + spec["lids"])
+        p = iris[0] if len(iris) else (ring.mean(0) if len(ring) else None)
+        if np.isfinite(corners).all():
+            width = float(np.linalg.norm(corners[0] - corners[1]))
+        elif len(ring) >= 2:
+            width = 2.5 * 2 * float(np.linalg.norm(ring - ring.mean(0), axis=1).mean())
+        else:
+            width = np.nan
+        if p is None and len(contour) == 0 or not np.isfinite(width) or width <= 0:
+            continue
+        opening = contour.mean(0) if len(contour) else p
+        raw.append((k, p, opening, width))
+    if not raw:
+        raise LandmarkError("gaze: no eye landmarks (iris 468-477 or corners 33/133/362/263)")
+
+    eyes = []
+    for k, p, opening, width in raw:
+        eye = None
+        if tree is not None and p is not None:
+            eye = _eye_from_components(mesh, tree, labels, diag, p, width, forward, up)
+        if eye is None:
+            color = (source_colors or {}).get(k)
+            eye = _inserted_eye(p, opening, width, up, forward, color)
+        eyes.append(eye)
+    _assign_sides(eyes, pts, left)
+    return sorted(eyes, key=lambda e: e.side != "left")
+
+
+def _eye_from_components(mesh: WeldedMesh, tree: cKDTree, labels: np.ndarray, diag: np.ndarray,
+                         p: np.ndarray, width: float, forward: np.ndarray, up: np.ndarray
+                         ) -> Eye | None:
+    near = np.asarray(tree.query_ball_point(p, 0.9 * width), dtype=np.int64)
+    if len(near) == 0:
+        return None
+    cands = [int(c) for c in np.unique(labels[near]) if diag[c] <= 2.5 * width]
+    best = None
+    for comp in cands:
+        ids = np.flatnonzero(labels == comp)
+        if len(ids) < 12:
+            continue
+        center, radius, rms = fit_sphere(mesh.vertices[ids])
+        dist = float(np.linalg.norm(p - center))
+        if not (0.2 * width <= radius <= 1.0 * width and rms <= 0.06 * radius
+                and 0.5 * radius <= dist <= 1.5 * radius):
+            continue
+        # It must be round about the viewing axis and cover it (the iris direction): a
+        # tear-line strip or caruncle hugging the ball fits a sphere too, but off-axis.
+        u = (p - center) / dist
+        a, b = _tangent_axes(u, up)
+        pts = mesh.vertices[ids]
+        dirs = pts - center
+        cos = (dirs @ u) / np.maximum(np.linalg.norm(dirs, axis=1), 1e-12)
+        if cos.max() < 0.97 or not _is_eye_layer(pts, center, radius, u, a, b):
+            continue
+        # Prefer whole spheres (with a back side), then the outermost (sclera/cornea shell).
+        back = float(cos.min())
+        score = (back < -0.5, radius, len(ids))
+        if best is None or score > best[0]:
+            best = (score, comp, center, radius, rms)
+    if best is None:
+        return None
+    _, primary, center, radius, rms = best
+    u = (p - center) / np.linalg.norm(p - center)
+    a, b = _tangent_axes(u, up)
+    grouped = [primary]
+    around = np.asarray(tree.query_ball_point(center, 1.3 * radius), dtype=np.int64)
+    for comp in np.unique(labels[around]):
+        comp = int(comp)
+        if comp == primary or diag[comp] > 2.5 * width:
+            continue
+        if _is_eye_layer(mesh.vertices[labels == comp], center, radius, u, a, b):
+            grouped.append(comp)
+    ids = np.flatnonzero(np.isin(labels, grouped))
+    eye = Eye(side="", vertices=ids, components=tuple(sorted(grouped)), center=center,
+              radius=radius, iris_center=p.copy(), fused=False, fit_rms=rms)
+    dirs = mesh.vertices[ids] - center
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    if (dirs @ u).min() > -0.2:  # only the front of the eye exists: back it with a sclera
+        backing = eyeball_mesh(center, 0.97 * radius, u, up, SCLERA_COLOR, iris=False)
+        backing.role, backing.name = "sclera_backing", "sclera_backing"
+        eye.extras.append(backing)
+    return eye
+
+
+def _tangent_axes(u: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.cross(up, u)
+    a = a / np.linalg.norm(a) if np.linalg.norm(a) > 1e-9 else np.cross([1.0, 0, 0], u)
+    return a, np.cross(u, a)
+
+
+def _is_eye_layer(points: np.ndarray, center: np.ndarray, radius: float, u: np.ndarray,
+                  a: np.ndarray, b: np.ndarray) -> bool:
+    d = np.linalg.norm(points - center, axis=1)
+    if np.median(d) < 0.5 * radius or np.median(d) > 1.15 * radius or d.max() > 1.3 * radius:
+        return False
+    dirs = (points - center) / np.maximum(d, 1e-12)[:, None]
+    ta, tb = dirs @ a, dirs @ b
+    if abs(ta.mean()) > 0.25 or abs(tb.mean()) > 0.25:
+        return False
+    sa, sb = ta.std(), tb.std()
+    return bool(sb > 0 and 0.5 <= sa / sb <= 2.0)
+
+
+def _assign_sides(eyes: list[Eye], pts: np.ndarray, left: np.ndarray) -> None:
+    nose = pts[NOSE_TIP]
+    ref = nose if np.isfinite(nose).all() else np.mean([e.center for e in eyes], axis=0)
+    lateral = np.array([float((e.center - ref) @ left) for e in eyes])
+    if len(eyes) == 2 and np.sign(lateral[0]) == np.sign(lateral[1]):
+        lateral = lateral - lateral.mean()  # nose off-centre: order the two eyes instead
+    for e, x in zip(eyes, lateral):
+        e.side = "left" if x > 0 else "right"
+        for extra in e.extras:
+            extra.side = e.side
+            extra.name = f"{extra.role}{e.suffix}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Inserted eyeballs.
+
+
+def eyeball_mesh(center: np.ndarray, radius: float, view: np.ndarray, up: np.ndarray,
+                 iris_color: tuple = IRIS_COLOR, iris: bool = True,
+                 sclera_color: tuple = SCLERA_COLOR, n_lat: int = 24, n_lon: int = 32
+                 ) -> ExtraPrimitive:
+    """A UV-sphere eyeball (N = (n_lat - 1) n_lon + 2) whose pole looks along ``view``, with
+    vertex colours: sclera, an iris cap of half-angle ``IRIS_ANGLE_DEG`` and a pupil."""
+    unit, tris = uv_sphere(n_lat, n_lon)
+    w = np.asarray(view, float) / np.linalg.norm(view)
+    x = np.cross(up, w)
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-9 else np.cross([1.0, 0, 0], w)
+    y = np.cross(w, x)
+    pos = np.asarray(center, float) + radius * unit @ np.stack([x, y, w])
+    colors = np.tile(np.asarray(sclera_color, float), (len(unit), 1))
+    if iris:
+        polar = np.degrees(np.arccos(np.clip(unit[:, 2], -1, 1)))
+        colors[polar <= IRIS_ANGLE_DEG] = iris_color
+        colors[polar <= PUPIL_ANGLE_DEG] = PUPIL_COLOR
+    return ExtraPrimitive(name="eyeball", role="eyeball", positions=pos, triangles=tris,
+                          normals=vertex_normals(pos, tris), colors=colors,
+                          material=Material(name="eyeball", base_color=tuple(sclera_color)))
+
+
+def insert_eyeball(iris_point: np.ndarray | None, opening: np.ndarray, eye_width: float,
+                   up: np.ndarray, forward: np.ndarray,
+                   iris_color: tuple[float, float, float, float] | None = None
+                   ) -> tuple[ExtraPrimitive, np.ndarray, float]:
+    """A new eyeball behind an eye opening, for an eye fused into the face or missing.
+
+    Radius r = ``EYEBALL_RADIUS_PER_EYE_WIDTH`` x eye-corner distance. With an iris landmark
+    on the surface p, the centre is p - 1.01 r forward (the ball's front just behind the fused
+    surface); without one it is the lid-contour centre minus 0.9 r forward (the cornea sits a
+    little in front of the lid margins). The face surface is not changed: where a fused eye
+    surface stays in front of the ball, the caller has to hide it to see the rotation.
+
+    Returns the eyeball part, its centre (3,) and radius.
+    """
+    _, u_axis, f = head_axes(up, forward)
+    r = EYEBALL_RADIUS_PER_EYE_WIDTH * float(eye_width)
+    if iris_point is not None:
+        center = np.asarray(iris_point, float) - 1.01 * r * f
+    else:
+        center = np.asarray(opening, float) - 0.9 * r * f
+    part = eyeball_mesh(center, r, f, u_axis, iris_color or IRIS_COLOR)
+    return part, center, r
+
+
+def _inserted_eye(p: np.ndarray | None, opening: np.ndarray, width: float, up: np.ndarray,
+                  forward: np.ndarray, color: tuple | None) -> Eye:
+    part, center, r = insert_eyeball(p, opening, width, up, forward, color)
+    return Eye(side="", vertices=np.zeros(0, np.int64), components=(), center=center, radius=r,
+               iris_center=center + r * forward, fused=True, fit_rms=0.0, extras=[part])
+
