@@ -364,11 +364,12 @@ def _eye_from_components(mesh: WeldedMesh, tree: cKDTree, labels: np.ndarray, di
     _, primary, center, radius, rms = best
     u = (p - center) / np.linalg.norm(p - center)
     a, b = _tangent_axes(u, up)
+    n_faces = np.bincount(labels[mesh.faces[:, 0]], minlength=len(diag))
     grouped = [primary]
     around = np.asarray(tree.query_ball_point(center, 1.3 * radius), dtype=np.int64)
     for comp in np.unique(labels[around]):
         comp = int(comp)
-        if comp == primary or diag[comp] > 2.5 * width:
+        if comp == primary or diag[comp] > 2.5 * width or n_faces[comp] < 4:
             continue
         if _is_eye_layer(mesh.vertices[labels == comp], center, radius, u, a, b):
             grouped.append(comp)

@@ -71,7 +71,7 @@ def find_oral_geometry(mesh: WeldedMesh, landmarks: LandmarkSet,
                        exclude_components: tuple[int, ...] = ()) -> OralParts:
     """Detect teeth, tongue, mouth bag components behind the lips (geometry only).
 
-    A component is oral when it is not the face surface (its bbox diagonal is under 3 W, W the
+    A component is oral when it has at least 4 faces, is not the face surface (its bbox diagonal is under 3 W, W the
     mouth width, and it does not hold a lip landmark's face), and its centroid lies behind the
     lips (0.3 W in front of the inner-lip midpoint to 2.2 W behind it), within 1.0 W of the
     midline and 1.0 W below / 0.8 W above the lips. Eyes (``exclude_components``) are skipped.
@@ -105,7 +105,9 @@ def find_oral_geometry(mesh: WeldedMesh, landmarks: LandmarkSet,
     np.maximum.at(hi, labels, local)
     extent = hi - lo
     x, y, z = centroid.T
-    oral = ((np.linalg.norm(extent, axis=1) < 3 * W) & (z <= 0.3 * W) & (z >= -2.2 * W)
+    n_faces = np.bincount(labels[mesh.faces[:, 0]], minlength=n_comp) if len(mesh.faces) \
+        else np.zeros(n_comp, np.int64)
+    oral = ((n_faces >= 4) & (np.linalg.norm(extent, axis=1) < 3 * W) & (z <= 0.3 * W) & (z >= -2.2 * W)
             & (np.abs(x) <= 1.0 * W) & (y >= -1.0 * W) & (y <= 0.8 * W))
     for c in set(face_comps) | set(exclude_components):
         if 0 <= c < n_comp:
