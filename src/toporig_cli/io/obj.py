@@ -18,6 +18,7 @@ from __future__ import annotations
 import io as _io
 import logging
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -53,12 +54,25 @@ def _line_of(text: str, key: str, k: int) -> int:
     return 0
 
 
+def _fromstring(text: str, dtype: type) -> np.ndarray | None:
+    """Whitespace-separated numbers -> 1-D array in one C call; None if any token fails."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns (does not raise) on unparsable data
+        try:
+            return np.fromstring(text, dtype=dtype, sep=" ")
+        except (DeprecationWarning, ValueError):
+            return None
+
+
 def _floats(rows: list[str], width: int, key: str, text: str, path: Path) -> np.ndarray:
     """Parse statements with at least ``width`` numbers each into (R, W) float64 (W>=width)."""
     if not rows:
         return np.zeros((0, width))
     try:
-        flat = np.array(" ".join(rows).split(), dtype=np.float64)
+        joined = " ".join(rows)
+        flat = _fromstring(joined, np.float64)
+        if flat is None:
+            flat = np.array(joined.split(), dtype=np.float64)  # raises on the bad number
         if len(flat) % len(rows) == 0 and len(flat) // len(rows) >= width:
             return flat.reshape(len(rows), -1)
         split = list(map(str.split, rows))
@@ -89,6 +103,9 @@ def _corners(rows: list[str], text: str, path: Path) -> tuple[np.ndarray, np.nda
         k = int(np.argmax(counts < 3))
         raise MeshFormatError(f"{path}:{_line_of(text, 'f', k)}: face has {counts[k]} "
                               "vertices, needs at least 3")
+    raw = _uniform_corners(rows, split, int(counts.sum()))
+    if raw is not None:
+        return raw, counts
     tokens = np.array([t for row in split for t in row]) if split else np.zeros(0, str)
     raw = np.zeros((len(tokens), 3), np.int64)
     slashes = np.char.count(tokens, "/") if len(tokens) else np.zeros(0, np.int64)
@@ -112,6 +129,25 @@ def _corners(rows: list[str], text: str, path: Path) -> tuple[np.ndarray, np.nda
     return raw, counts
 
 
+def _uniform_corners(rows: list[str], split: list[list[str]], n: int) -> np.ndarray | None:
+    """Fast path when every corner has the first one's form (v, v/vt, v//vn or v/vt/vn):
+    (C, 3) raw indices, or None to take the general path."""
+    if not n:
+        return None
+    first = split[0][0]
+    slashes, double = first.count("/"), "//" in first
+    joined = " ".join(rows)
+    if slashes > 2 or joined.count("/") != n * slashes or joined.count("//") != (
+            n if double else 0):
+        return None
+    vals = _fromstring(joined.replace("//", "/0/").replace("/", " "), np.int64)
+    if vals is None or len(vals) != n * (slashes + 1) or "." in joined:
+        return None
+    raw = np.zeros((n, 3), np.int64)
+    raw[:, :slashes + 1] = vals.reshape(n, slashes + 1)
+    return raw
+
+
 def _resolve(raw: np.ndarray, before: np.ndarray, total: int, what: str, path: Path,
              required: bool) -> np.ndarray:
     """1-based/negative OBJ indices -> 0-based, -1 where absent. ``before``: (C,) count of
@@ -125,6 +161,14 @@ def _resolve(raw: np.ndarray, before: np.ndarray, total: int, what: str, path: P
         raise MeshFormatError(f"{path}: a face uses {what} index {raw[k]} but the file defines "
                               f"{total} {what} entries")
     return out
+
+
+def _tuple_key(tuples: np.ndarray, nv: int, nvt: int, nvn: int) -> np.ndarray:
+    """(C, 3) (v, vt, vn) with -1 = absent -> (C,) int64 keys equal iff the tuples are equal
+    (rows viewed as bytes when the product of the ranges would overflow int64)."""
+    if nv * (nvt + 1) * (nvn + 1) < 2**62:
+        return (tuples[:, 0] * (nvt + 1) + tuples[:, 1] + 1) * (nvn + 1) + tuples[:, 2] + 1
+    return np.ascontiguousarray(tuples).view(np.dtype((np.void, 24))).reshape(-1)
 
 
 def _names_at(rest: np.ndarray, is_stmt: np.ndarray, last: np.ndarray) -> np.ndarray:
@@ -141,23 +185,28 @@ def parse_obj(data: bytes, path: Path) -> tuple[list[Primitive], list[str], list
     stmts = _STATEMENT.findall(text)
     if not stmts:
         return [], [], []
-    keys_t, rests = zip(*stmts)
-    keys = np.array(keys_t)
-    rest = np.array(rests, dtype=object)
+    keys_t = [st[0] for st in stmts]
+    rest = np.array([st[1] for st in stmts], dtype=object)
+    codes = {k: i for i, k in enumerate(dict.fromkeys(keys_t))}
+    kc = np.array([codes[k] for k in keys_t], np.int32)
+    if "fo" in codes:  # old spelling of "f"
+        kc[kc == codes["fo"]] = codes.setdefault("f", len(codes))
+
+    def is_(*names: str) -> np.ndarray:
+        return np.isin(kc, [codes[n] for n in names if n in codes])
+
     known = {"v", "vt", "vn", "f", "usemtl", "g", "o", "mtllib", "s", "l", "p", "vp", "cstype",
              "deg", "curv", "surf", "parm", "end", "mg", "lod", "bevel", "c_interp", "d_interp",
              "shadow_obj", "trace_obj", "maplib", "usemap", "fo", "call", "csh", "ctech", "stech"}
     unknown = sorted(set(keys_t) - known)
-    if unknown and not (keys == "v").any():
+    if unknown and not is_("v").any():
         raise MeshFormatError(f"{path}: not an OBJ file (unexpected statement "
                               f"{unknown[0]!r}, no vertices)")
-    if (keys == "fo").any():
-        keys = np.where(keys == "fo", "f", keys)
-    v = _floats(list(rest[keys == "v"]), 3, "v", text, path)
-    vt = _floats(list(rest[keys == "vt"]), 1, "vt", text, path)
-    vn = _floats(list(rest[keys == "vn"]), 3, "vn", text, path)
-    is_f = keys == "f"
-    mtllibs = [r.strip() for r in rest[keys == "mtllib"]]
+    v = _floats(list(rest[is_("v")]), 3, "v", text, path)
+    vt = _floats(list(rest[is_("vt")]), 1, "vt", text, path)
+    vn = _floats(list(rest[is_("vn")]), 3, "vn", text, path)
+    is_f = is_("f")
+    mtllibs = [r.strip() for r in rest[is_("mtllib")]]
     if not is_f.any():
         prim = Primitive(positions=v[:, :3], triangles=np.zeros((0, 3), np.int64),
                          source_index=np.arange(len(v)))
@@ -165,16 +214,16 @@ def parse_obj(data: bytes, path: Path) -> tuple[list[Primitive], list[str], list
     raw, counts = _corners(list(rest[is_f]), text, path)
     # State at each face: how many v/vt/vn come before it, its material and group.
     stmt_idx = np.flatnonzero(is_f)
-    n_before = {k: np.cumsum(keys == k)[stmt_idx] for k in ("v", "vt", "vn")}
+    n_before = {k: np.cumsum(is_(k))[stmt_idx] for k in ("v", "vt", "vn")}
     corner_face = np.repeat(np.arange(len(counts)), counts)
     vi = _resolve(raw[:, 0], n_before["v"][corner_face], len(v), "v", path, True)
     ti = _resolve(raw[:, 1], n_before["vt"][corner_face], len(vt), "vt", path, False)
     ni = _resolve(raw[:, 2], n_before["vn"][corner_face], len(vn), "vn", path, False)
-    pos = np.arange(len(keys))
-    last_mtl = np.maximum.accumulate(np.where(keys == "usemtl", pos, -1))[stmt_idx]
-    last_grp = np.maximum.accumulate(np.where((keys == "g") | (keys == "o"), pos, -1))[stmt_idx]
-    mtl_name = _names_at(rest, keys == "usemtl", last_mtl)
-    group_name = _names_at(rest, (keys == "g") | (keys == "o"), last_grp)
+    pos = np.arange(len(kc))
+    last_mtl = np.maximum.accumulate(np.where(is_("usemtl"), pos, -1))[stmt_idx]
+    last_grp = np.maximum.accumulate(np.where(is_("g", "o"), pos, -1))[stmt_idx]
+    mtl_name = _names_at(rest, is_("usemtl"), last_mtl)
+    group_name = _names_at(rest, is_("g", "o"), last_grp)
     materials = list(dict.fromkeys(mtl_name.tolist()))
     lookup = {m: i for i, m in enumerate(materials)}
     face_mtl = np.fromiter((lookup[m] for m in mtl_name), np.int64, len(mtl_name))
@@ -191,13 +240,14 @@ def parse_obj(data: bytes, path: Path) -> tuple[list[Primitive], list[str], list
         csel = face_mtl[corner_face] == m
         corner_ids = np.flatnonzero(csel)
         tuples = np.stack([vi[csel], ti[csel], ni[csel]], axis=1)
-        uniq, first, inverse = np.unique(tuples, axis=0, return_index=True, return_inverse=True)
+        _, first, inverse = np.unique(_tuple_key(tuples, len(v), len(vt), len(vn)),
+                                      return_index=True, return_inverse=True)
         order = np.argsort(first, kind="stable")
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
         vert_of_corner = np.full(len(vi), -1, np.int64)
         vert_of_corner[corner_ids] = rank[inverse.reshape(-1)]
-        verts = uniq[order]
+        verts = tuples[first[order]]
         prim = Primitive(positions=v[verts[:, 0], :3].copy(),
                          triangles=vert_of_corner[tri_corners[tsel]],
                          source_index=verts[:, 0].copy(), material=m)

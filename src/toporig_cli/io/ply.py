@@ -160,7 +160,7 @@ def _read_ascii(lines: list[str], start: int, el: _Element,
         if np.any(col >= counts):
             raise MeshFormatError(f"{path}: element {el.name!r} row too short for {p.name!r}")
         if p.count_dtype is None:
-            out[p.name] = flat[starts + col]
+            out[p.name] = flat[starts + col].astype(p.dtype)  # as declared, e.g. float32
             col += 1
         else:
             n = flat[starts + col].astype(np.int64)
@@ -169,10 +169,10 @@ def _read_ascii(lines: list[str], start: int, el: _Element,
                 raise MeshFormatError(f"{path}: element {el.name!r} list {p.name!r} is longer "
                                       "than its row")
             if (n == n[0]).all():
-                out[p.name] = flat[(starts + col)[:, None] + np.arange(n[0])]
-            else:
-                out[p.name] = np.split(flat, np.cumsum(counts))[:-1]
-                out[p.name] = [r[c:c + k] for r, c, k in zip(out[p.name], col, n)]
+                out[p.name] = flat[(starts + col)[:, None] + np.arange(n[0])].astype(p.dtype)
+            else:  # mixed polygon sizes: one slice per row
+                out[p.name] = [flat[s + c:s + c + k].astype(p.dtype)
+                               for s, c, k in zip(starts, col, n)]
             col += n
     return out, start + el.count
 

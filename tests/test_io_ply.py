@@ -1,0 +1,66 @@
+"""PLY reader: ascii / binary LE / binary BE, colors, UVs, polygon lists, order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from assets import make_ply, ply_mesh
+from toporig_cli.io import load_asset
+
+
+def _fan(polys):
+    return np.array([[f[0], f[i], f[i + 1]] for f in polys for i in range(1, len(f) - 1)])
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_reads_every_encoding(tmp_path, encoding):
+    pos, polys, colors, uv = ply_mesh()
+    prim = load_asset(make_ply(tmp_path, encoding=encoding)).primitives[0]
+    np.testing.assert_allclose(prim.positions, pos.astype(np.float32), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(prim.triangles, _fan(polys))
+    np.testing.assert_allclose(prim.colors, colors / 255.0)
+    np.testing.assert_allclose(prim.uv, np.c_[uv[:, 0], 1 - uv[:, 1]], atol=1e-7)
+    np.testing.assert_array_equal(prim.source_index, np.arange(len(pos)))
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian"])
+def test_uniform_quads_fast_path_and_trimesh_agree(tmp_path, encoding):
+    path = make_ply(tmp_path, encoding=encoding, uniform=True)
+    prim = load_asset(path).primitives[0]
+    ref = trimesh.load(path, process=False, maintain_order=True)
+    np.testing.assert_allclose(prim.positions, ref.vertices, rtol=1e-6, atol=1e-6)
+    assert len(prim.triangles) == len(ref.faces)
+
+
+def test_float_colors_and_normals(tmp_path):
+    p = tmp_path / "f.ply"
+    p.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty double x\nproperty double y\n"
+                 "property double z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+                 "property float red\nproperty float green\nproperty float blue\n"
+                 "property float texture_u\nproperty float texture_v\n"
+                 "element face 1\nproperty list uchar uint vertex_index\nend_header\n"
+                 "0 0 0 0 0 1 0.5 0.25 1 0 0\n1 0 0 0 0 1 1 1 1 1 0\n0 1 0 0 0 1 0 0 0 0 1\n"
+                 "3 0 1 2\n")
+    prim = load_asset(p).primitives[0]
+    np.testing.assert_allclose(prim.colors[0], [0.5, 0.25, 1, 1])
+    np.testing.assert_allclose(prim.normals, [[0, 0, 1]] * 3)
+    np.testing.assert_allclose(prim.uv[:, 1], [1, 1, 0])
+
+
+def test_extra_elements_are_skipped(tmp_path):
+    pos, polys, _, _ = ply_mesh()
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pos)}\n"
+            "property float x\nproperty float y\nproperty float z\n"
+            "element edge 2\nproperty int vertex1\nproperty int vertex2\n"
+            f"element face {len(polys)}\nproperty list uchar int vertex_indices\n"
+            "property uchar flags\nend_header\n").encode()
+    import struct
+
+    body = pos.astype("<f4").tobytes() + np.array([0, 1, 1, 2], "<i4").tobytes()
+    body += b"".join(struct.pack("<B" + "i" * len(f) + "B", len(f), *f, 7) for f in polys)
+    p = tmp_path / "e.ply"
+    p.write_bytes(head + body)
+    prim = load_asset(p).primitives[0]
+    np.testing.assert_array_equal(prim.triangles, _fan(polys))
