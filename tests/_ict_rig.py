@@ -108,3 +108,13 @@ def random_rotation(seed: int) -> np.ndarray:
     q, r = np.linalg.qr(rng.normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
     return q if np.linalg.det(q) > 0 else -q
+
+
+@lru_cache(maxsize=1)
+def ict_detected_landmarks(ict_dir: Path) -> LandmarkSet:
+    """The real detector's landmarks on the welded ICT head (~4 s, cached per session)."""
+    from toporig_cli.landmarks.pipeline import detect_landmarks
+
+    mesh = ict_welded(ict_dir)
+    return detect_landmarks(mesh.vertices, mesh.faces, up=np.array([0.0, 1.0, 0.0]),
+                            forward=np.array([0.0, 0.0, 1.0]))

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _ict_rig import (EYEBALL_NEG_X, EYEBALL_POS_X, ict_landmarks, ict_neutral, ict_welded,
-                      random_rotation)
+from _ict_rig import (EYEBALL_NEG_X, EYEBALL_POS_X, ict_detected_landmarks, ict_landmarks,
+                      ict_neutral, ict_welded, random_rotation)
 
 from toporig_cli.controls import GAZE
 from toporig_cli.core.asset import Asset, Primitive
@@ -130,6 +130,20 @@ def test_find_eyes_on_ict(ict_dir: Path):
     assert targets["eyeLookIn_L"][iris][0] < 0  # left eye looks in toward -X (the nose)
     # the right eye's vertices are not in the left eye's targets
     assert not set(left.vertices.tolist()) & set(right.vertices.tolist())
+
+
+def test_find_eyes_with_detected_landmarks(ict_dir: Path):
+    """MediaPipe's iris 468 is the subject's right eye (ICT: -X), 473 the left (+X); the eyes
+    are found from the real detector's points too."""
+    mesh = ict_welded(ict_dir)
+    lm = ict_detected_landmarks(ict_dir)
+    assert lm.points[468, 0] < 0 < lm.points[473, 0]
+    assert lm.points[33, 0] < 0 < lm.points[263, 0]
+    eyes = find_eyes(mesh, lm)
+    wm = mesh.corner_maps[0]
+    assert [e.side for e in eyes] == ["left", "right"]
+    for eye, ict_ids in zip(eyes, (EYEBALL_POS_X, EYEBALL_NEG_X)):
+        assert set(eye.vertices.tolist()) == set(wm[ict_ids].tolist())
 
 
 def test_find_eyes_on_rotated_ict(ict_dir: Path):

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _ict_rig import (LOWER_TEETH, UPPER_TEETH, ict_delta, ict_landmarks, ict_neutral,
-                      ict_welded, random_rotation)
+from _ict_rig import (LOWER_TEETH, UPPER_TEETH, ict_delta, ict_detected_landmarks,
+                      ict_landmarks, ict_neutral, ict_welded, random_rotation)
 
 from toporig_cli.core.asset import Asset, Primitive
 from toporig_cli.core.weld import weld
@@ -104,6 +104,31 @@ def test_jaw_coupling_matches_ict_lower_teeth(ict_dir: Path):
     assert err_mm.max() < COUPLING_MAX_BOUND_MM and err_mm.mean() < COUPLING_MEAN_BOUND_MM
     assert not tt.upper.any() and np.abs(delta[oral.upper_teeth]).max() == 0  # ICT agrees
     _pairwise_preserved(mesh.vertices[oral.lower_teeth], tt.lower[0], 1e-9)
+
+
+def test_jaw_coupling_with_detected_landmarks(ict_dir: Path):
+    """The same check with the MediaPipe landmarks the rig will really use. Their inner lower
+    lip (lm14, lm87) lands on ICT's upper incisors, so the oral vertices are excluded."""
+    mesh = ict_welded(ict_dir)
+    lm = ict_detected_landmarks(ict_dir)
+    wm = mesh.corner_maps[0]
+    oral = find_oral_geometry(mesh, lm)
+    assert set(oral.upper_teeth.tolist()) == set(wm[UPPER_TEETH].tolist())
+    assert set(oral.lower_teeth.tolist()) == set(wm[LOWER_TEETH].tolist())
+    delta = np.zeros_like(mesh.vertices)
+    delta[wm] = ict_delta(ict_dir, "jawOpen")
+    neutral = jaw_landmark_points(mesh.vertices, mesh.faces, lm, exclude_vertices=oral.vertices)
+    moved = jaw_landmark_points(mesh.vertices, mesh.faces, lm, delta[None],
+                                exclude_vertices=oral.vertices)
+    assert np.isnan(neutral).any()  # some lower-lip rays did hit teeth
+    tt = teeth_targets(mesh.vertices[oral.upper_teeth], mesh.vertices[oral.lower_teeth],
+                       mesh.vertices[oral.tongue], neutral, moved)
+    err_mm = np.linalg.norm(tt.lower[0] - delta[oral.lower_teeth], axis=1) * 10
+    print(f"\nICT jawOpen coupling, detected landmarks: max {err_mm.max():.2f} mm, "
+          f"mean {err_mm.mean():.2f} mm")
+    assert err_mm.max() < COUPLING_MAX_BOUND_MM and err_mm.mean() < COUPLING_MEAN_BOUND_MM
+    parts = build_inner_mouth(lm)
+    _check_inserted(parts, lm, mesh.vertices.min(0), mesh.vertices.max(0))
 
 
 def _check_inserted(parts, lm: LandmarkSet, lo: np.ndarray, hi: np.ndarray) -> None:

@@ -91,9 +91,7 @@ def find_oral_geometry(mesh: WeldedMesh, landmarks: LandmarkSet,
     n_comp = mesh.num_components
     if n_comp == 0:
         return _parts(fr, [], [], [], [], [], labels, mesh.vertices, 0.0)
-    # components holding lip landmarks are the face surface
     lip_ids = [61, 291, 0, 17, 13, 14, 78, 308]
-    face_comps = {int(labels[mesh.faces[f, 0]]) for f in landmarks.face[lip_ids] if f >= 0}
     counts = np.bincount(labels, minlength=n_comp).astype(float)
     local = fr.to_local(mesh.vertices)
     centroid = np.zeros((n_comp, 3))
@@ -104,6 +102,11 @@ def find_oral_geometry(mesh: WeldedMesh, landmarks: LandmarkSet,
     np.minimum.at(lo, labels, local)
     np.maximum.at(hi, labels, local)
     extent = hi - lo
+    # components holding lip landmarks are the face surface, unless tooth-sized (a parted-lip
+    # ray can land on a tooth: on ICT, lm14 and lm87 hit the upper incisors)
+    face_comps = {int(labels[mesh.faces[f, 0]]) for f in landmarks.face[lip_ids]
+                  if 0 <= f < len(mesh.faces)}
+    face_comps = {c for c in face_comps if np.linalg.norm(extent[c]) >= 1.5 * W}
     x, y, z = centroid.T
     n_faces = np.bincount(labels[mesh.faces[:, 0]], minlength=n_comp) if len(mesh.faces) \
         else np.zeros(n_comp, np.int64)
@@ -270,13 +273,24 @@ def teeth_targets(upper_vertices: np.ndarray, lower_vertices: np.ndarray,
 
 def jaw_landmark_points(vertices: np.ndarray, faces: np.ndarray, landmarks: LandmarkSet,
                         deltas: np.ndarray | None = None,
-                        ids: tuple[int, ...] = LOWER_JAW_LANDMARKS) -> np.ndarray:
+                        ids: tuple[int, ...] = LOWER_JAW_LANDMARKS,
+                        exclude_vertices: np.ndarray | None = None) -> np.ndarray:
     """Lower-jaw landmark positions on the welded mesh, from the anchors: (N, 3) neutral, or
-    (K, N, 3) when (K, V, 3) ``deltas`` are given (the predicted controls)."""
+    (K, N, 3) when (K, V, 3) ``deltas`` are given (the predicted controls).
+
+    ``exclude_vertices``: (n,) welded ids (e.g. ``OralParts.vertices``) whose faces do not
+    count: a landmark anchored there (a lower-lip ray that hit a tooth) is NaN, and Kabsch
+    skips it. Without this, ICT's lm14/lm87 sit on the fixed upper incisors and the coupling
+    error grows from ~3 mm to ~11 mm."""
     from toporig_cli.landmarks.schema import evaluate_anchors
 
     idx = list(ids)
-    face, bary = landmarks.face[idx], landmarks.bary[idx]
+    face, bary = landmarks.face[idx].copy(), landmarks.bary[idx]
+    if exclude_vertices is not None and len(exclude_vertices):
+        bad = np.zeros(len(vertices), bool)
+        bad[np.asarray(exclude_vertices, np.int64)] = True
+        ok = face >= 0
+        face[ok & bad[faces[np.where(ok, face, 0)]].any(1)] = -1
     if deltas is None:
         return evaluate_anchors(vertices, faces, face, bary)
     return evaluate_anchors(vertices[None] + deltas, faces, face, bary)
