@@ -1,86 +1,31 @@
-"""Helpers for fitting tests and benchmarks: a test-local ICT reader (used only until
-``toporig_cli.data.ict.load_ict`` lands) and known-answer remeshed-identity cases.
-
-Reads ``v`` lines in file order (never re-indexed) and fan-triangulates ``f`` lines.
-"""
+"""Known-answer cases for the fitting tests and benchmark: a remeshed ICT identity in a random
+frame, and the exact ICT deltas at its vertices."""
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass, field
-from pathlib import Path
-
 import numpy as np
-
-from toporig_cli import controls
-
-
-def _read_v(path: Path) -> np.ndarray:
-    """(V, 3) float64 ``v`` rows of an OBJ, in file order."""
-    rows = [ln[2:] for ln in path.read_text().splitlines() if ln.startswith("v ")]
-    return np.array(" ".join(rows).split(), dtype=np.float64).reshape(-1, 3)
-
-
-def _read_tris(path: Path) -> np.ndarray:
-    tris = []
-    for ln in path.read_text().splitlines():
-        if ln.startswith("f "):
-            idx = [int(t.split("/")[0]) - 1 for t in ln.split()[1:]]
-            tris.extend((idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1))
-    return np.asarray(tris, dtype=np.int64)
-
-
-@dataclass
-class FallbackICT:
-    neutral: np.ndarray
-    triangles: np.ndarray
-    expressions: np.ndarray
-    identity_modes: np.ndarray
-    landmarks68: np.ndarray
-    ranges: dict = field(default_factory=dict)
-    expression_names: tuple = controls.ICT_NAMES
-
-
-def load_ict_fallback(folder: Path, names: tuple[str, ...] = controls.ICT_NAMES,
-                      identities: int = 100) -> FallbackICT:
-    folder = Path(folder)
-    neutral = _read_v(folder / "generic_neutral_mesh.obj")
-    tris = _read_tris(folder / "generic_neutral_mesh.obj")
-    expr = np.zeros((len(controls.ICT_NAMES), len(neutral), 3), np.float32)
-    for n in names:
-        expr[controls.ICT_NAMES.index(n)] = _read_v(folder / f"{n}.obj") - neutral
-    ids = np.stack([_read_v(folder / f"identity{i:03d}.obj") - neutral
-                    for i in range(identities)]).astype(np.float32) if identities else \
-        np.zeros((0, len(neutral), 3), np.float32)
-    lm = np.asarray(json.loads((folder / "vertex_indices.json").read_text())
-                    ["idx_to_landmark_verts"], np.int64)
-    ranges = {"face": (0, 9408), "head_neck": (9409, 11247)}
-    return FallbackICT(neutral, tris, expr, ids, lm, ranges)
-
-
-def get_ict(folder: Path, names: tuple[str, ...] = controls.ICT_NAMES, identities: int = 100):
-    """``load_ict`` when it exists, else the fallback."""
-    try:
-        from toporig_cli.data.ict import load_ict  # type: ignore[attr-defined]
-    except ImportError:
-        return load_ict_fallback(folder, names, identities)
-    return load_ict(folder)
-
-
-# ---------------------------------------------------------------------------------------------
-# Known-answer cases: a remeshed ICT identity in a random frame, and its exact deltas.
-# ---------------------------------------------------------------------------------------------
 
 REGION_END = 11247
 
 
-def region_mesh(ict, coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Face+head region of neutral + coeffs @ identity_modes: (R, 3) cm vertices, (T, 3) tris."""
+EYES = (21451, 24590)
+
+
+def region_mesh(ict, coeffs: np.ndarray, eyes: bool = True
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Face+head region (plus eyeballs) of neutral + coeffs @ identity_modes.
+
+    Returns (M, 3) cm vertices, (T, 3) triangles into them, and (M,) ICT vertex ids.
+    """
     v = np.asarray(ict.neutral, np.float64) + np.tensordot(
         coeffs, np.asarray(ict.identity_modes[: len(coeffs)], np.float64), axes=1)
-    tris = np.asarray(ict.triangles, np.int64)
-    tri = tris[(tris <= REGION_END).all(1)]
-    return v[: REGION_END + 1], tri
+    ids = np.arange(REGION_END + 1)
+    if eyes:
+        ids = np.concatenate([ids, np.arange(EYES[0], EYES[1] + 1)])
+    remap = np.full(len(v), -1)
+    remap[ids] = np.arange(len(ids))
+    tris = remap[np.asarray(ict.triangles, np.int64)]
+    return v[ids], tris[(tris >= 0).all(1)], ids
 
 
 def remesh(v: np.ndarray, f: np.ndarray, edge_cm: float, iterations: int = 6):

@@ -27,7 +27,10 @@ vertices, L landmarks, K controls. ICT units are centimetres, Y up, face looking
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -35,10 +38,11 @@ from typing import Any, Sequence
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from toporig_cli import controls
-from toporig_cli.errors import DataError, InputError, LandmarkError
+from toporig_cli.errors import InputError, LandmarkError
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +89,8 @@ class Similarity:
         return self.scale * d @ self.rotation.T
 
     def inverse(self) -> "Similarity":
-        rt = self.rotation.T
-        return Similarity(1.0 / self.scale, rt, -(self.translation @ rt) / self.scale)
+        return Similarity(1.0 / self.scale, self.rotation.T,
+                          -(self.translation @ self.rotation) / self.scale)
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> Similarity:
@@ -292,14 +296,16 @@ class TemplateAnchors:
 
 
 def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors,
-                 target_vertices: np.ndarray, target_faces: np.ndarray,
-                 target_landmarks: np.ndarray, landmark_mask: np.ndarray,
-                 seams: dict, config: FitConfig = FitConfig()) -> np.ndarray:
+                 template_landmarks: np.ndarray, target_vertices: np.ndarray,
+                 target_faces: np.ndarray, target_landmarks: np.ndarray,
+                 landmark_mask: np.ndarray, seams: dict, config: FitConfig = FitConfig()
+                 ) -> np.ndarray:
     """Non-rigidly fit the region mesh ``template`` (R, 3) / ``tri`` to the target surface
     (already in the template's frame). Returns fitted vertices (R, 3) float64.
 
-    anchors: landmarks on the region mesh; target_landmarks (L, 3) their aligned targets;
-    landmark_mask (L,) which pairs to use. seams: as ``MEDIAPIPE_SEAMS``.
+    anchors: landmarks as combinations of region vertices (used where ``landmark_mask``);
+    template_landmarks (L, 3) and target_landmarks (L, 3): landmark points on the template
+    and the aligned target, which place the seams (``MEDIAPIPE_SEAMS``) for side labels.
     """
     rng = np.random.default_rng(config.seed)
     n = len(template)
@@ -315,8 +321,7 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
     btp = bmat.T @ lm_p * config.w_lm
 
     # Side labels are fixed: from template landmarks on the template, target ones on target.
-    tmpl_lm = anchors.evaluate(template)
-    tmpl_lab = seam_labels(template, tmpl_lm, up, seams, SEAM_RADIUS)
+    tmpl_lab = seam_labels(template, template_landmarks, up, seams, SEAM_RADIUS)
     samp = {}
     for key, count in (("coarse", config.samples), ("dense", config.refine_samples)):
         pts, nrm = sample_surface(target_vertices, target_faces, count, rng)
@@ -394,28 +399,56 @@ class TransferConfig:
 
 def transfer_deltas(target: np.ndarray, target_normals: np.ndarray, target_labels: np.ndarray,
                     source: np.ndarray, source_normals: np.ndarray, source_labels: np.ndarray,
-                    deltas: np.ndarray, config: TransferConfig = TransferConfig()) -> np.ndarray:
+                    deltas: np.ndarray, config: TransferConfig = TransferConfig(),
+                    target_groups: np.ndarray | None = None,
+                    source_groups: np.ndarray | None = None) -> np.ndarray:
     """Gaussian interpolation of ``deltas`` (K, R, 3) on ``source`` (R, 3) onto ``target``
-    (V, 3): weights exp(-d^2 / 2 sigma^2) over the k nearest label- and normal-compatible
-    source vertices within ``max_dist``; zero where none is. Returns (K, V, 3) float32.
+    (V, 3): weights exp(-d^2 / 2 sigma^2) over the k nearest compatible source vertices within
+    ``max_dist`` (same group, side labels equal or 0, normals agreeing); zero where none is.
+    Groups (V,) / (R,) int default to one group. Returns (K, V, 3) float32.
     """
+    tg = np.zeros(len(target), np.int64) if target_groups is None else target_groups
+    sg = np.zeros(len(source), np.int64) if source_groups is None else source_groups
     wsum = np.zeros((len(target), config.k))
     idx = np.zeros((len(target), config.k), np.int64)
-    for lab in np.unique(target_labels):
-        sel = np.flatnonzero(target_labels == lab)
-        cand = np.flatnonzero((source_labels == lab) | (source_labels == 0) | (lab == 0))
-        kk = min(config.k, len(cand))
-        d, j = cKDTree(source[cand]).query(target[sel], k=kk)
-        d, j = d.reshape(len(sel), kk), cand[j.reshape(len(sel), kk)]
-        dots = np.einsum("qkc,qc->qk", source_normals[j], target_normals[sel])
-        # Nearest distance sets the scale, so coarse or far-off points still interpolate.
-        w = np.exp(-0.5 * (d ** 2 - d[:, :1] ** 2) / config.sigma ** 2)
-        w *= (dots > config.min_dot) & (d <= config.max_dist)
-        wsum[sel, :kk], idx[sel, :kk] = w, j
+    for grp in np.unique(tg):
+        for lab in np.unique(target_labels[tg == grp]):
+            sel = np.flatnonzero((tg == grp) & (target_labels == lab))
+            cand = np.flatnonzero((sg == grp) & ((source_labels == lab) | (source_labels == 0)
+                                                 | (lab == 0)))
+            if len(cand) == 0:
+                continue
+            kk = min(config.k, len(cand))
+            d, j = cKDTree(source[cand]).query(target[sel], k=kk)
+            d, j = d.reshape(len(sel), kk), cand[j.reshape(len(sel), kk)]
+            dots = np.einsum("qkc,qc->qk", source_normals[j], target_normals[sel])
+            # Relative to the nearest distance, so points off the surface still interpolate.
+            w = np.exp(-0.5 * (d ** 2 - d[:, :1] ** 2) / config.sigma ** 2)
+            w *= (dots > config.min_dot) & (d <= config.max_dist)
+            wsum[sel, :kk], idx[sel, :kk] = w, j
     norm = wsum.sum(1, keepdims=True)
     wsum = np.where(norm > 0, wsum / np.maximum(norm, 1e-12), 0.0)
     out = np.einsum("vk,nvkc->nvc", wsum, deltas[:, idx, :])
     return out.astype(np.float32)
+
+
+def mesh_components(faces: np.ndarray, n: int) -> np.ndarray:
+    """(n,) int64 connected-component label of each vertex of triangles (F, 3)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return connected_components(adj, directed=False)[1].astype(np.int64)
+
+
+def component_groups(target: np.ndarray, components: np.ndarray, source: np.ndarray,
+                     source_groups: np.ndarray) -> np.ndarray:
+    """Give each target component (V,) the source group (R,) most of its vertices are nearest
+    to, so a whole eyeball draws only from the template's eyeballs. Returns (V,) int64."""
+    _, j = cKDTree(source).query(target)
+    near = source_groups[j]
+    ng = int(source_groups.max()) + 1
+    votes = np.zeros((int(components.max()) + 1, ng))
+    np.add.at(votes, (components, near), 1.0)
+    return votes.argmax(1)[components]
 
 
 # --------------------------------------------------------------------------------------------
@@ -450,11 +483,10 @@ def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
     """(K, V) float mask: for eyelid controls, 1 within ``radius`` of the eye seam that the
     control moves (picked by where its ICT delta is largest), smoothly 0 beyond 1.5 radius."""
     mask = np.ones((len(names), len(target_ict)))
-    eyes = {k: v for k, v in seams.items() if k.startswith("eye")}
-    if not eyes:
-        return mask
     curves = {}
-    for k, (upper, lower) in eyes.items():
+    for k, (upper, lower) in seams.items():
+        if not k.startswith("eye"):
+            continue
         mid = 0.5 * (landmarks[list(upper)] + landmarks[list(lower)])
         if np.isfinite(mid).all():
             curves[k] = _densify(mid)
@@ -468,6 +500,22 @@ def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
         d, _ = cKDTree(curves[eye]).query(target_ict)
         mask[c] = np.clip((1.5 * radius - d) / (0.5 * radius), 0.0, 1.0)
     return mask
+
+
+def _move_eyeballs(neutral: np.ndarray, fitted: np.ndarray, eyes: np.ndarray,
+                   sigma: float = 1.5) -> np.ndarray:
+    """Carry ICT eyeball vertices (E,) along with the fitted region: each eyeball (split by
+    the sign of x) translates by the Gaussian-weighted region displacement at its centre.
+    Returns (E, 3) positions."""
+    disp = fitted - neutral[: len(fitted)]
+    out = neutral[eyes].copy()
+    for side in (neutral[eyes, 0] < 0, neutral[eyes, 0] >= 0):
+        if not side.any():
+            continue
+        c = neutral[eyes[side]].mean(0)
+        g = np.exp(-0.5 * ((neutral[: len(fitted)] - c) ** 2).sum(1) / sigma ** 2)
+        out[side] += (g @ disp) / max(g.sum(), 1e-12)
+    return out
 
 
 def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
@@ -490,6 +538,8 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
             MediaPipe-478 embedding of the ICT neutral (``ict_landmark_anchors``).
     Returns:
         TransferResult with deltas (K, V, 3) float32 in the target's units and frame.
+    Raises:
+        InputError: bad shapes or control names; LandmarkError: too few landmarks.
     """
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
@@ -501,9 +551,9 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
     pts = np.asarray(getattr(target_landmarks, "points", target_landmarks), np.float64)
     if template_anchors is None:
         template_anchors = ict_landmark_anchors(ict)
-    if len(pts) != len(template_anchors.ids):
-        raise InputError(f"{len(pts)} target landmarks for {len(template_anchors.ids)} "
-                         "template landmarks")
+    if pts.shape != (len(template_anchors.ids), 3):
+        raise InputError(f"target landmarks have shape {pts.shape}, expected "
+                         f"({len(template_anchors.ids)}, 3) to match the template")
     names = tuple(controls_)
     unknown = [n for n in names if n not in controls.ICT_NAMES]
     if unknown:
@@ -511,52 +561,113 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
     seams = _seams_for(len(pts))
 
     lo, hi = FIT_REGION
-    region = np.arange(lo, hi + 1)
     neutral = np.asarray(ict.neutral, np.float64)
     tris = np.asarray(ict.triangles, np.int64)
-    tri = tris[(tris <= hi).all(1) & (tris >= lo).all(1)] - lo
-    tmpl = neutral[region]
-    if (template_anchors.ids > hi).any():
-        raise DataError("template landmarks must lie on the ICT face/head region")
+    tri = tris[(tris <= hi).all(1)]
+    tmpl = neutral[: hi + 1]
+    eyes = np.arange(*_range(ict, "eyeballs", (21451, 24590)))
+    eye_tri = tris[np.isin(tris, eyes).all(1)]
 
-    # 1. similarity: target -> ICT frame.
+    # 1. similarity: target -> ICT frame (all valid landmarks, trimmed).
     tmpl_lm = template_anchors.evaluate(neutral)
     to_ict, inliers = align_landmarks(pts, tmpl_lm, trim_percentile)
     tv = to_ict.apply(verts)
     tlm = to_ict.apply(pts)
     timings["align"] = time.perf_counter() - t0
 
-    # 2. non-rigid fit (+ refinement).
+    # 2. non-rigid fit (+ refinement) of the face/head region; landmarks off it (eye contour
+    # hits on the eyeballs) only place seams.
     t1 = time.perf_counter()
-    fitted = fit_template(tmpl, tri, template_anchors, tv, faces, tlm, inliers, seams,
-                          fit_config)
+    on_region = (template_anchors.ids <= hi).all(1)
+    fitted = fit_template(tmpl, tri, template_anchors, tmpl_lm, tv, faces, tlm,
+                          inliers & on_region, seams, fit_config)
     timings["fit"] = time.perf_counter() - t1
 
-    # 3. blendshape-preserving identity deformation: deltas are ICT's, on the fitted neutral.
+    # 3. blendshape-preserving identity deformation: the fitted neutral keeps ICT's deltas.
     t2 = time.perf_counter()
     kidx = [controls.ICT_NAMES.index(n) for n in names]
-    dk = np.asarray(ict.expressions, np.float32)[kidx][:, lo:hi + 1]
+    expr = np.asarray(ict.expressions, np.float32)[kidx]
+    full = neutral.copy()
+    full[: hi + 1] = fitted
+    full[eyes] = _move_eyeballs(neutral, fitted, eyes)
+    src_ids = np.concatenate([np.arange(hi + 1), eyes])
+    src = full[src_ids]
+    src_nrm = np.concatenate([vertex_normals(full, tri)[: hi + 1],
+                              vertex_normals(full, eye_tri)[eyes]])
+    src_group = np.concatenate([np.zeros(hi + 1, np.int64), np.ones(len(eyes), np.int64)])
 
-    # 4. transfer to the target topology + semantic corrections.
+    # 4. transfer to the target topology + semantic corrections: eyeball components draw only
+    # from ICT's eyeballs, lip/lid sides never mix, eyelid controls are masked to their eye.
     up = np.array([0.0, 1.0, 0.0])
-    fit_lm = template_anchors.evaluate(np.concatenate([fitted, neutral[hi + 1:]]))
-    src_lab = seam_labels(fitted, fit_lm, up, seams, SEAM_RADIUS)
+    fit_lm = template_anchors.evaluate(full)
+    src_lab = seam_labels(src, fit_lm, up, seams, SEAM_RADIUS)
+    src_lab[src_group == 1] = 0
+    tgt_group = component_groups(tv, mesh_components(faces, len(tv)), src, src_group)
     tgt_lab = seam_labels(tv, tlm, up, seams, SEAM_RADIUS)
-    out = transfer_deltas(tv, vertex_normals(tv, faces), tgt_lab, fitted,
-                          vertex_normals(fitted, tri), src_lab, dk, transfer_config)
-    out *= _eye_mask(tv, tlm, seams, names, tmpl, dk, transfer_config.eye_mask_radius
-                     )[..., None].astype(np.float32)
+    tgt_lab[tgt_group == 1] = 0
+    out = transfer_deltas(tv, vertex_normals(tv, faces), tgt_lab, src, src_nrm, src_lab,
+                          expr[:, src_ids], transfer_config, tgt_group, src_group)
+    out *= _eye_mask(tv, tlm, seams, names, neutral, expr,
+                     transfer_config.eye_mask_radius)[..., None].astype(np.float32)
     back = to_ict.inverse()
     out = back.apply_vectors(out).astype(np.float32)
-    full = neutral.copy()
-    full[region] = fitted
-    full[hi + 1:] = neutral[hi + 1:]
     timings["transfer"] = time.perf_counter() - t2
     timings["total"] = time.perf_counter() - t0
     return TransferResult(out, names, back.apply(full), to_ict, inliers, timings)
 
 
-def ict_landmark_anchors(ict: Any) -> TemplateAnchors:
-    """The ICT neutral's MediaPipe-478 landmark embedding (detector run once, then cached)."""
-    raise LandmarkError("the ICT MediaPipe-478 embedding needs toporig_cli.landmarks."
-                        "detect_landmarks, which is not available yet; pass template_anchors")
+def _range(ict: Any, name: str, default: tuple[int, int]) -> tuple[int, int]:
+    """Half-open [start, end + 1) of a named ICT range."""
+    lo, hi = getattr(ict, "ranges", {}).get(name, default)
+    return lo, hi + 1
+
+
+ANCHOR_VERSION = "toporig-ict-landmarks/1"
+IRIS = np.arange(468, 478)
+
+
+def ict_landmark_anchors(ict: Any, cache: bool = True) -> TemplateAnchors:
+    """The ICT neutral's MediaPipe-478 landmark embedding: ``detect_landmarks`` run once on the
+    face/head region plus eyeballs (as a user's head would be), cached under the ICT cache.
+
+    Iris points are dropped (NaN anchors): they are synthesized by the detector.
+    """
+    from toporig_cli.data.ict import cache_root
+    from toporig_cli.landmarks import detect_landmarks
+
+    neutral = np.asarray(ict.neutral, np.float64)
+    tris = np.asarray(ict.triangles, np.int64)
+    eyes = _range(ict, "eyeballs", (21451, 24590))
+    keep = np.flatnonzero((tris <= FIT_REGION[1]).all(1)
+                          | ((tris >= eyes[0]) & (tris < eyes[1])).all(1))
+    h = hashlib.sha1(ANCHOR_VERSION.encode())
+    for a in (neutral, tris[keep]):
+        h.update(str((a.dtype, a.shape)).encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    path = cache_root() / "ict-cache" / f"ict-landmarks-{h.hexdigest()[:16]}.npz"
+    if cache and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                face, bary = z["face"], z["bary"]
+            if face.shape == (478,) and bary.shape == (478, 3):
+                return TemplateAnchors.from_faces(tris, face, bary)
+            log.warning("ICT landmark cache %s has wrong shapes; rebuilding", path)
+        except (OSError, ValueError, KeyError) as exc:
+            log.warning("ICT landmark cache %s unreadable (%s); rebuilding", path, exc)
+    ls = detect_landmarks(neutral, tris[keep], up=np.array([0.0, 1.0, 0.0]),
+                          forward=np.array([0.0, 0.0, 1.0]))
+    face = np.where(ls.face >= 0, keep[np.maximum(ls.face, 0)], -1)
+    face[IRIS] = -1
+    bary = np.where(face[:, None] >= 0, ls.bary, 0.0)
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        os.close(fd)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, face=face, bary=bary)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    return TemplateAnchors.from_faces(tris, face, bary)

@@ -1,0 +1,146 @@
+"""Tests of the classical fit-and-transfer pipeline (toporig_cli.data.fitting)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fitting_cases import random_similarity, reference_deltas, region_mesh, remesh, score
+from toporig_cli import controls
+from toporig_cli.data import fitting as F
+from toporig_cli.errors import InputError, LandmarkError
+
+TRANSFER_MAE_BOUND_MM = 0.15
+"""Known case (68 exact landmarks, 5 mm remesh): mean over controls of the per-control MAE at
+240 mm head height, on vertices whose true displacement exceeds 0.01 mm."""
+TRANSFER_VS_ZERO = 0.25
+"""...and at most this fraction of the zero-displacement baseline's MAE on the same mask."""
+
+
+def test_align_recovers_similarity_despite_outliers() -> None:
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(60, 3)) * 5
+    truth = F.Similarity(3.7, Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix(),
+                         np.array([10.0, -4.0, 2.5]))
+    dst = truth.apply(src)
+    dst[:8] += rng.normal(size=(8, 3)) * 20  # 13 % gross outliers
+    dst[8:10] = np.nan
+    tf, inliers = F.align_landmarks(src, dst, trim_percentile=80.0)
+    assert not inliers[:10].any()
+    assert tf.scale == pytest.approx(3.7, rel=1e-9)
+    np.testing.assert_allclose(tf.rotation, truth.rotation, atol=1e-9)
+    np.testing.assert_allclose(tf.translation, truth.translation, atol=1e-8)
+    inv = tf.inverse()
+    np.testing.assert_allclose(inv.apply(tf.apply(src)), src, atol=1e-9)
+    np.testing.assert_allclose(inv.apply_vectors(tf.apply_vectors(src)), src, atol=1e-9)
+
+
+def test_align_needs_four_landmarks() -> None:
+    with pytest.raises(LandmarkError):
+        F.align_landmarks(np.zeros((3, 3)), np.zeros((3, 3)))
+
+
+def test_compatible_query_matches_brute_force() -> None:
+    rng = np.random.default_rng(1)
+    pts, q = rng.random((500, 3)), rng.random((80, 3))
+    nrm = rng.normal(size=(500, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    qn = rng.normal(size=(80, 3))
+    qn /= np.linalg.norm(qn, axis=1, keepdims=True)
+    lab, qlab = rng.integers(0, 3, 500), rng.integers(0, 3, 80)
+    idx, dist = F.compatible_query(q, qn, qlab, pts, nrm, lab, k=500, min_dot=0.2)
+    for i in range(len(q)):  # naive reference
+        ok = ((lab == qlab[i]) | (lab == 0) | (qlab[i] == 0)) & (nrm @ qn[i] > 0.2)
+        d = np.where(ok, np.linalg.norm(pts - q[i], axis=1), np.inf)
+        assert idx[i] == np.argmin(d) and dist[i] == pytest.approx(d.min())
+
+
+def test_transfer_onto_source_vertices_is_exact() -> None:
+    rng = np.random.default_rng(2)
+    src = rng.random((300, 3))
+    nrm = np.tile([0.0, 0.0, 1.0], (300, 1))
+    deltas = rng.normal(size=(4, 300, 3)).astype(np.float32)
+    out = F.transfer_deltas(src, nrm, np.zeros(300, int), src, nrm, np.zeros(300, int),
+                            deltas, F.TransferConfig(sigma=1e-3))
+    np.testing.assert_allclose(out, deltas, atol=1e-6)
+    # opposite normals never exchange motion
+    out = F.transfer_deltas(src, -nrm, np.zeros(300, int), src, nrm, np.zeros(300, int),
+                            deltas)
+    assert not out.any()
+
+
+def test_seam_labels_split_upper_and_lower() -> None:
+    lm = np.zeros((68, 3))
+    xs = np.linspace(-2, 2, 5)
+    lm[[60, 61, 62, 63, 64], 0] = xs
+    lm[[60, 67, 66, 65, 64], 0] = xs
+    lm[[36, 37, 38, 39, 42, 43, 44, 45, 41, 40, 47, 46], :] = np.nan
+    pts = np.array([[0.0, 0.5, 0.0], [0.0, -0.5, 0.0], [0.0, 5.0, 0.0]])
+    lab = F.seam_labels(pts, lm, np.array([0.0, 1.0, 0.0]), F.MULTIPIE_SEAMS, 2.0)
+    assert lab.tolist() == [1, 2, 0]
+
+
+@pytest.fixture(scope="module")
+def ict(ict_dir):
+    from toporig_cli.data.ict import load_ict
+
+    return load_ict(ict_dir)
+
+
+@pytest.fixture(scope="module")
+def known_case(ict):
+    """A remeshed random ICT identity (with eyeballs) in a random frame and its exact deltas."""
+    rng = np.random.default_rng(7)
+    v, f, ids = region_mesh(ict, rng.normal(size=20))
+    rv, rf = remesh(v, f, 0.5, iterations=4)
+    kidx = [controls.ICT_NAMES.index(n) for n in controls.LEARNED]
+    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv)
+    sim = random_similarity(rng)
+    return dict(v=v, ids=ids, rv=rv, rf=rf, ref=ref, sim=sim, to_mm=240.0 / np.ptp(rv[:, 1]))
+
+
+def _check(res, case) -> dict:
+    sim = case["sim"]
+    assert res.deltas.shape == (len(controls.LEARNED), len(case["rv"]), 3)
+    assert res.deltas.dtype == np.float32
+    assert res.fitted_ict.shape == (26719, 3)
+    pred = sim.inverse().apply_vectors(res.deltas)  # target frame -> ICT centimetres
+    s = score(pred, case["ref"], case["to_mm"])
+    mae, zero = np.nanmean(s["mae"]), np.nanmean(s["zero_mae"])
+    print(f"transfer MAE {mae:.3f} mm (Q95 {np.nanmean(s['q95']):.3f}), zero {zero:.3f} mm, "
+          f"{res.timings['total']:.1f} s")
+    assert mae < TRANSFER_MAE_BOUND_MM
+    assert mae < TRANSFER_VS_ZERO * zero
+    return s
+
+
+def test_fit_and_transfer_known_case_68(ict, known_case) -> None:
+    c = known_case
+    lm = c["sim"].apply(c["v"][ict.landmarks68])  # exact correspondences
+    res = F.fit_and_transfer(c["sim"].apply(c["rv"]), c["rf"], lm, ict,
+                             template_anchors=F.TemplateAnchors.from_vertices(ict.landmarks68))
+    _check(res, c)
+    # the fitted neutral lands on the target surface (in the target's frame)
+    fitted = c["sim"].inverse().apply(res.fitted_ict[:9409])
+    pro = F.umeyama(fitted, c["v"][:9409])
+    err = np.linalg.norm(pro.apply(fitted) - c["v"][:9409], axis=1) * c["to_mm"]
+    assert np.median(err) < 2.0
+
+
+def test_fit_and_transfer_detected_landmarks(ict, known_case) -> None:
+    pytest.importorskip("mediapipe")
+    from toporig_cli.landmarks import detect_landmarks
+
+    c = known_case
+    tv = c["sim"].apply(c["rv"])
+    lms = detect_landmarks(tv, c["rf"])
+    _check(F.fit_and_transfer(tv, c["rf"], lms, ict), c)
+
+
+def test_fit_and_transfer_rejects_bad_input(ict) -> None:
+    with pytest.raises(InputError):
+        F.fit_and_transfer(np.zeros((5, 2)), np.zeros((1, 3), int), np.zeros((68, 3)), ict)
+    with pytest.raises(InputError):
+        F.fit_and_transfer(np.zeros((5, 3)), np.zeros((1, 3), int), np.zeros((5, 3)), ict,
+                           template_anchors=F.TemplateAnchors.from_vertices(ict.landmarks68))
