@@ -30,8 +30,14 @@ def test_uniform_quads_fast_path_and_trimesh_agree(tmp_path, encoding):
     path = make_ply(tmp_path, encoding=encoding, uniform=True)
     prim = load_asset(path).primitives[0]
     ref = trimesh.load(path, process=False, maintain_order=True)
-    np.testing.assert_allclose(prim.positions, ref.vertices, rtol=1e-6, atol=1e-6)
-    assert len(prim.triangles) == len(ref.faces)
+    # trimesh drops the vertices no face uses (even with process=False); we keep all of them
+    used = np.unique(prim.triangles)
+    assert len(used) < len(prim.positions) == len(ply_mesh()[0])
+    np.testing.assert_allclose(prim.positions[used], ref.vertices, rtol=1e-6, atol=1e-6)
+    remap = np.full(len(prim.positions), -1)
+    remap[used] = np.arange(len(used))
+    assert {tuple(sorted(t)) for t in remap[prim.triangles]} == {tuple(sorted(t))
+                                                                 for t in ref.faces}
 
 
 def test_float_colors_and_normals(tmp_path):
