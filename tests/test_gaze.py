@@ -192,3 +192,16 @@ def test_missing_eyes_get_inserted_eyeballs(ict_dir: Path):
                                lm.up, lm.forward, side=eye.side)
         for delta in targets.values():
             _assert_rigid(ball.positions, delta, eye.center, eye.radius)
+
+
+def test_source_iris_colors_from_vertex_colors():
+    faces = np.array([[0, 1, 2], [2, 3, 0]])
+    vc = np.array([[1.0, 0, 0, 1], [1.0, 0, 0, 1], [1.0, 0, 0, 1], [0, 0, 1.0, 1]])
+    lm = LandmarkSet(points=np.full((478, 3), np.nan), face=np.full(478, -1),
+                     bary=np.zeros((478, 3)), confidence=np.zeros(478), up=UP, forward=FWD,
+                     head_height=1.0)
+    lm.face[[468, 469]] = 0
+    lm.bary[[468, 469]] = [1 / 3, 1 / 3, 1 / 3]
+    from toporig_cli.rig.gaze import source_iris_colors
+    got = source_iris_colors({"vertex_colors": vc}, faces, lm)
+    assert list(got) == [0] and np.allclose(got[0], (1, 0, 0, 1))

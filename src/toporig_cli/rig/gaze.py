@@ -473,3 +473,38 @@ def _inserted_eye(p: np.ndarray | None, opening: np.ndarray, width: float, up: n
     return Eye(side="", vertices=np.zeros(0, np.int64), components=(), center=center, radius=r,
                iris_center=center + r * forward, fused=True, fit_rms=0.0, extras=[part])
 
+
+def source_iris_colors(shading: dict, faces: np.ndarray, landmarks: LandmarkSet
+                       ) -> dict[int, tuple[float, float, float, float]]:
+    """The source's iris colour per ``EYE_LANDMARKS`` entry, for ``find_eyes(source_colors=)``.
+
+    Args:
+        shading: ``landmarks.pipeline.asset_shading(asset, welded)``: ``vertex_colors`` (V, 4)
+            and/or per-corner ``uv`` (F, 3, 2) with ``texture`` (H, W, C).
+        faces: (F, 3) welded faces the landmark anchors index.
+        landmarks: anchors of the iris ring and centre.
+    Returns:
+        {entry: RGBA} averaged over the found iris landmarks; entries without colour are absent.
+    """
+    from toporig_cli.landmarks.render import sample_texture
+
+    out = {}
+    for k, spec in enumerate(EYE_LANDMARKS):
+        ids = np.asarray(spec["iris"] + spec["ring"])
+        ok = landmarks.face[ids] >= 0
+        if not ok.any():
+            continue
+        face, bary = landmarks.face[ids[ok]], landmarks.bary[ids[ok]]
+        rgb = None
+        if shading.get("texture") is not None and shading.get("uv") is not None:
+            uv = np.einsum("nk,nkc->nc", bary, np.asarray(shading["uv"])[face])
+            good = np.isfinite(uv).all(1)
+            if good.any():
+                rgb = sample_texture(shading["texture"], uv[good]).mean(0)
+        if rgb is None and shading.get("vertex_colors") is not None:
+            vc = np.asarray(shading["vertex_colors"], float)
+            vc = vc / 255.0 if vc.max() > 1.0 else vc
+            rgb = np.einsum("nk,nkc->nc", bary, vc[faces[face]][..., :3]).mean(0)
+        if rgb is not None:
+            out[k] = (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0)
+    return out

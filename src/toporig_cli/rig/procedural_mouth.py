@@ -394,14 +394,19 @@ def build_inner_mouth(landmarks: LandmarkSet, up: np.ndarray | None = None,
     sph, stris = uv_sphere(12, 20)
     tongue = t_center + sph[:, [0, 1, 2]] * t_semi
     tongue[:, 1] = np.maximum(tongue[:, 1], t_center[1] - 0.6 * t_semi[1])  # flat underside
-    # Bag: an ellipsoidal cup open towards the lips, enclosing teeth, gums and tongue.
+    # Bag: an ellipsoidal cup open towards the lips, enclosing teeth, gums and tongue. It
+    # narrows towards its opening (to 70% wide, 75% high) and its sides bend back like the
+    # lips do (z -= 0.8 x^2 / W), so its front stays inside the cheeks and behind the lips.
     rim = -0.05 * W
-    b_semi = np.array([half + 0.12 * W, 0.42 * W * vscale, 0.62 * depth + 0.1 * W])
-    b_center = np.array([0.0, 0.0, rim - 0.4 * b_semi[2]])
-    bag, btris = uv_sphere(14, 24)  # poles on +-Z, so the +Z cap is the opening
-    keep_rings = bag[:, 2] < 0.4 - 1e-9
-    bag_pos, bag_tris = _open_cap(bag, btris, keep_rings)
-    bag_pos = b_center + bag_pos * b_semi
+    rim_z = 0.35  # the opening: unit-sphere z above this is cut away
+    b_semi = np.array([half + 0.12 * W, 0.42 * W * vscale, 0.75 * depth + 0.15 * W])
+    b_center = np.array([0.0, 0.0, rim - rim_z * b_semi[2]])
+    bag, btris = uv_sphere(18, 28)  # poles on +-Z, so the +Z cap is the opening
+    bag, bag_tris = _open_cap(bag, btris, bag[:, 2] < rim_z)
+    t = (bag[:, 2] + 1.0) / (1.0 + rim_z)
+    taper = np.stack([1 - 0.30 * t ** 2, 1 - 0.25 * t ** 2, np.ones_like(t)], -1)
+    bag_pos = b_center + bag * b_semi * taper
+    bag_pos[:, 2] -= 0.8 * bag_pos[:, 0] ** 2 / W
     bag_tris = bag_tris[:, ::-1]  # seen from inside: normals point into the mouth
     bag_w = _smoothstep((0.12 * W - bag_pos[:, 1]) / (0.24 * W))
 
