@@ -137,15 +137,15 @@ class FaceDetector:
         return lm * np.array([w, h, w])
 
     def detect_blendshapes(self, rgb: np.ndarray) -> dict[str, float] | None:
-        """The 52 ARKit blendshape scores (name -> [0, 1]) of the face on an image (H, W, 3)
-        uint8 RGB, or None when no face is found. Requires ``blendshapes=True``."""
+        """MediaPipe's 52 blendshape scores (name -> [0, 1]) of the face on an image (H, W, 3)
+        uint8 RGB, or None when no face is found: ``_neutral`` plus 51 ARKit names (ARKit's
+        ``tongueOut`` is not among them). Requires ``blendshapes=True``."""
         if not self.blendshapes:
             raise LandmarkError("FaceDetector was created without blendshapes=True")
         result = self._run(rgb)
         if not result.face_blendshapes:
             return None
-        return {c.category_name: float(c.score) for c in result.face_blendshapes[0]
-                if c.category_name != "_neutral"}
+        return {c.category_name: float(c.score) for c in result.face_blendshapes[0]}
 
     def close(self) -> None:
         """Release the MediaPipe graph."""
@@ -189,8 +189,8 @@ def detect_image_landmarks(rgb: np.ndarray) -> np.ndarray | None:
 
 
 def detect_blendshapes(rgb: np.ndarray) -> dict[str, float] | None:
-    """The 52 ARKit blendshape scores of the face on an RGB image (H, W, 3) uint8, or None when
-    no face is found."""
+    """MediaPipe's 52 blendshape scores (``_neutral`` + 51 ARKit names) of the face on an RGB
+    image (H, W, 3) uint8, or None when no face is found."""
     return shared_detector(blendshapes=True).detect_blendshapes(rgb)
 
 

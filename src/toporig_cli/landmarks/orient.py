@@ -2,7 +2,8 @@
 
 Search: for each of the 6 axis directions taken as ``forward`` we render one small frontal view
 (``SEARCH_SIZE`` pixels) and run the detector on it rolled by 0/90/180/270 degrees (an image
-rotation, so the 24 axis-aligned frames cost 6 renders). Every detection is lifted onto the
+rotation, so the 24 axis-aligned frames cost 6 renders); MediaPipe copes with rolled faces, so
+the rolls of one axis stop at the first candidate that fits well (``GOOD_RESIDUAL``). Every detection is lifted onto the
 surface and scored by the residual of a similarity fit of the lifted 3D landmarks to MediaPipe's
 canonical template (``detect.template_landmarks``), relative to the template's size, plus
 ``SYMMETRY_WEIGHT`` x the left/right asymmetry of the fitted points as a tie-breaker. Detector
@@ -28,6 +29,8 @@ SYMMETRY_WEIGHT = 0.25
 REFINE_STEPS = 2
 MIN_FIT_POINTS = 200
 """A detection must lift at least this many of the 468 face points to be scored."""
+GOOD_RESIDUAL = 0.15
+"""A candidate fitting the template this well ends the roll search for its forward axis."""
 SNAP_DEG = 3.0
 """A refined frame this close to an axis-aligned one is snapped to it."""
 AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
@@ -202,6 +205,8 @@ def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarra
                          f"{fit.symmetry:.3f}, {fit.count} points")
             if np.isfinite(fit.score) and (best is None or fit.score < best[0]):
                 best = (fit.score, frame[1], f, fit)
+            if fit.residual < GOOD_RESIDUAL:
+                break  # the detector copes with roll; other rolls would find the same face
     if best is None:
         return Orientation(np.asarray(up if up is not None else [0, 1, 0], np.float64),
                            np.asarray(forward if forward is not None else [0, 0, 1], np.float64),

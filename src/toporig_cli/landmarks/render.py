@@ -14,7 +14,8 @@ The renderer is generic (landmark detection, previews, contact sheets, error map
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -104,9 +105,21 @@ class Camera:
         """Rays through every pixel centre, row-major: (origins (H*W, 3), directions (H*W, 3))."""
         cam = self if width is None and height is None else self.resized(
             width or self.width, height or self.height)
-        v, u = np.mgrid[0:cam.height, 0:cam.width]
-        pix = np.stack([u.ravel() + 0.5, v.ravel() + 0.5], axis=1)
-        return cam.pixel_rays(pix)
+        d = _ray_grid(cam.width, cam.height, round(cam.focal, 9)) @ cam.rotation
+        return np.broadcast_to(cam.eye, d.shape), d
+
+
+@lru_cache(maxsize=16)
+def _ray_grid(width: int, height: int, focal: float) -> np.ndarray:
+    """(H*W, 3) unit ray directions through the pixel centres, in camera axes (read-only)."""
+    v, u = np.mgrid[0:height, 0:width]
+    d = np.empty((height * width, 3))
+    d[:, 0] = (u.ravel() + 0.5 - 0.5 * width) / focal
+    d[:, 1] = (v.ravel() + 0.5 - 0.5 * height) / focal
+    d[:, 2] = 1.0
+    d /= np.sqrt(np.einsum("nc,nc->n", d, d))[:, None]
+    d.setflags(write=False)
+    return d
 
 
 def head_frame(up: np.ndarray, forward: np.ndarray) -> np.ndarray:
@@ -202,43 +215,86 @@ class RayTarget:
         Returns face id (N,) int64 (-1 for a miss), barycentrics (N, 3) float64 (weights of the
         face's three corners; zeros for a miss) and hit points (N, 3) float64 (NaN for a miss).
         """
-        origins = np.asarray(origins, np.float32)
-        directions = np.asarray(directions, np.float32)
-        res = self._intersector._scene.run(origins, directions, output=1)
-        face = np.asarray(res["primID"], np.int64)
-        face[face >= len(self.faces)] = -1
-        hit = np.flatnonzero(face >= 0)
+        hit, fh, bh, ph = self.intersect_hits(origins, directions)
+        n = len(directions)
+        face = np.full(n, -1, np.int64)
+        face[hit] = fh
+        bary = np.zeros((n, 3))
+        bary[hit] = bh
+        points = np.full((n, 3), np.nan)
+        points[hit] = ph
+        return face, bary, points
+
+    def intersect_hits(self, origins: np.ndarray, directions: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Like ``intersect`` but only for the rays that hit: (ray indices (N_hit,), faces
+        (N_hit,), barycentrics (N_hit, 3), points (N_hit, 3))."""
+        res = self._intersector._scene.run(np.asarray(origins, np.float32),
+                                           np.asarray(directions, np.float32), output=1)
+        face = np.asarray(res["primID"])
+        hit = np.flatnonzero((face >= 0) & (face < len(self.faces)))
+        fh = face[hit].astype(np.int64)
         u = np.asarray(res["u"], np.float64)[hit]
         v = np.asarray(res["v"], np.float64)[hit]
         bh = np.clip(np.stack([1.0 - u - v, u, v], axis=1), 0.0, 1.0)
         bh /= np.maximum(bh.sum(1, keepdims=True), 1e-12)
-        bary = np.zeros((len(face), 3))
-        bary[hit] = bh
-        points = np.full((len(face), 3), np.nan)
-        points[hit] = np.einsum("nk,nkc->nc", bh, self.vertices[self.faces[face[hit]]])
-        return face, bary, points
+        ph = np.einsum("nk,nkc->nc", bh, self.vertices[self.faces[fh]])
+        return hit, fh, bh, ph
 
 
 @dataclass
 class RenderResult:
-    """Per-pixel buffers of one render (H x W).
+    """Per-pixel buffers of one render (H x W). Only the hit pixels are stored; the full-size
+    buffers are expanded on first access.
 
     Attributes:
-        depth: (H, W) float64 distance along the view axis (camera z), inf where empty.
-        normal: (H, W, 3) float64 unit shading normal in world space, facing the camera (zeros
-            where empty).
-        face_id: (H, W) int64 triangle index, -1 where empty.
-        bary: (H, W, 3) float64 barycentric coordinates in that triangle.
         rgb: (H, W, 3) uint8 shaded colour.
         camera: the camera (with the rendered size).
+        hit: (N_hit,) int64 flat indices (row-major) of the pixels that hit the mesh.
+        hit_face: (N_hit,) int64 triangle of each hit pixel.
+        hit_bary: (N_hit, 3) float64 barycentrics of each hit.
+        hit_depth: (N_hit,) float64 distance along the view axis.
+        hit_normal: (N_hit, 3) float64 unit shading normal (world), facing the camera.
+    Properties ``depth`` (H, W) (inf where empty), ``normal`` (H, W, 3) (zeros where empty),
+    ``face_id`` (H, W) int64 (-1 where empty), ``bary`` (H, W, 3) and ``mask`` (H, W) bool.
     """
 
-    depth: np.ndarray
-    normal: np.ndarray
-    face_id: np.ndarray
-    bary: np.ndarray
     rgb: np.ndarray
     camera: Camera
+    hit: np.ndarray
+    hit_face: np.ndarray
+    hit_bary: np.ndarray
+    hit_depth: np.ndarray
+    hit_normal: np.ndarray
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def __repr__(self) -> str:
+        return (f"RenderResult({self.camera.width}x{self.camera.height}, "
+                f"{len(self.hit)} hit pixels)")
+
+    def _full(self, name: str, values: np.ndarray, fill: float) -> np.ndarray:
+        if name not in self._cache:
+            h, w = self.camera.height, self.camera.width
+            out = np.full((h * w,) + values.shape[1:], fill, dtype=values.dtype)
+            out[self.hit] = values
+            self._cache[name] = out.reshape((h, w) + values.shape[1:])
+        return self._cache[name]
+
+    @property
+    def depth(self) -> np.ndarray:
+        return self._full("depth", self.hit_depth, np.inf)
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self._full("normal", self.hit_normal, 0.0)
+
+    @property
+    def face_id(self) -> np.ndarray:
+        return self._full("face_id", self.hit_face, -1)
+
+    @property
+    def bary(self) -> np.ndarray:
+        return self._full("bary", self.hit_bary, 0.0)
 
     @property
     def mask(self) -> np.ndarray:
@@ -272,26 +328,25 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
         camera = camera.resized(width or camera.width, height or camera.height)
     h, w = camera.height, camera.width
     origins, dirs = camera.rays()
-    face, bary, points = target.intersect(origins, dirs)
-    hit = np.flatnonzero(face >= 0)
-    fidx = target.faces[face[hit]]  # (N_hit, 3)
-    bh, dh = bary[hit], dirs[hit]
+    hit, face, bh, points = target.intersect_hits(origins, dirs)
+    fidx = target.faces[face]  # (N_hit, 3)
+    dh = dirs[hit]
 
-    depth = np.full(h * w, np.inf)
-    depth[hit] = (points[hit] - camera.eye) @ camera.forward
+    depth = (points - camera.eye) @ camera.forward
     n = np.einsum("nk,nkc->nc", bh, target.vertex_normals[fidx])
-    tri = target.vertices[fidx]
-    flat = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.where((np.linalg.norm(n, axis=1) > 1e-9)[:, None], n, flat)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    norm = np.sqrt(np.einsum("nc,nc->n", n, n))
+    bad = norm < 1e-9
+    if bad.any():  # zero vertex normals: use the flat face normal
+        tri = target.vertices[fidx[bad]]
+        n[bad] = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm[bad] = np.linalg.norm(n[bad], axis=1)
     facing = np.einsum("nc,nc->n", n, dh)
-    n *= np.where(facing > 0, -1.0, 1.0)[:, None]  # face the camera (two-sided)
-    normal = np.zeros((h * w, 3))
-    normal[hit] = n
+    # unit length, and flipped to face the camera (two-sided)
+    n *= (np.where(facing > 0, -1.0, 1.0) / np.maximum(norm, 1e-12))[:, None]
 
     if texture is not None and uv is not None:
         uv = np.asarray(uv, np.float64)
-        corner_uv = uv[face[hit]] if uv.ndim == 3 else uv[fidx]  # (N_hit, 3, 2)
+        corner_uv = uv[face] if uv.ndim == 3 else uv[fidx]  # (N_hit, 3, 2)
         tuv = np.einsum("nk,nkc->nc", bh, corner_uv)
         textured = np.isfinite(tuv).all(1)
         color = np.broadcast_to(np.asarray(base_color, np.float64), (len(hit), 3)).copy()
@@ -304,13 +359,12 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
     else:
         color = np.asarray(base_color, np.float64)[None, :]
     lambert = np.clip(-np.einsum("nc,nc->n", n, dh), 0.0, 1.0)  # headlight
-    shade = 0.25 + 0.75 * lambert
+    shade = (0.25 + 0.75 * lambert) * 255.0
     rgb = np.empty((h * w, 3), np.uint8)
     rgb[:] = np.clip(np.asarray(background, np.float64) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    rgb[hit] = np.clip(color * shade[:, None] * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return RenderResult(depth=depth.reshape(h, w), normal=normal.reshape(h, w, 3),
-                        face_id=face.reshape(h, w), bary=bary.reshape(h, w, 3),
-                        rgb=rgb.reshape(h, w, 3), camera=camera)
+    rgb[hit] = np.clip(color * shade[:, None] + 0.5, 0, 255).astype(np.uint8)
+    return RenderResult(rgb=rgb.reshape(h, w, 3), camera=camera, hit=hit, hit_face=face,
+                        hit_bary=bh, hit_depth=depth, hit_normal=n)
 
 
 def _unit_colors(colors: np.ndarray) -> np.ndarray:

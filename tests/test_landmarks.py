@@ -1,0 +1,220 @@
+"""Landmark pipeline on ICT FaceKit heads: orientation invariance, units, remeshing, failures.
+
+Errors are reported in mm at a 240 mm head height: ICT is in centimetres and its chin-to-crown
+height is 22.3 cm, so 1 ICT unit = 240 / 22.3 mm.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from toporig_cli.errors import LandmarkError
+from toporig_cli.landmarks import (detect_blendshapes, detect_landmarks, detect_landmarks_full,
+                                   evaluate_anchors, load_landmarks_file, template_landmarks)
+from toporig_cli.landmarks.orient import similarity_fit
+
+MM = 240.0 / 22.3
+"""mm per ICT unit at a 240 mm head height."""
+UP, FWD = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+# Landmarks on depth discontinuities (inner lip seam, eyelid margins, nostrils) can jump
+# between surfaces, so agreement is judged on the median and 90th percentile.
+AXIS_MEDIAN_MM, AXIS_P90_MM = 1.0, 3.0
+TILT_MEDIAN_MM, TILT_P90_MM = 1.5, 4.0
+
+
+def read_obj(path: Path, faces: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Vertices (V, 3) in file order and fan-triangulated faces (F, 3) of an OBJ."""
+    data = path.read_bytes()
+    verts = np.array(re.findall(rb"^v\s+(\S+)\s+(\S+)\s+(\S+)", data, re.M), np.float64)
+    if not faces:
+        return verts, None
+    tris = []
+    for line in re.findall(rb"^f\s+(.+)$", data, re.M):
+        idx = [int(t.split(b"/")[0]) for t in line.split()]
+        tris.extend((idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1))
+    return verts, np.array(tris, np.int64) - 1
+
+
+def errors_mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    both = np.isfinite(a).all(1) & np.isfinite(b).all(1)
+    return np.linalg.norm(a[both] - b[both], axis=1) * MM
+
+
+def decimate(v: np.ndarray, f: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(v, f))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=target, preservenormal=True)
+    m = ms.current_mesh()
+    return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+
+
+@pytest.fixture(scope="module")
+def neutral(ict_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    return read_obj(ict_dir / "generic_neutral_mesh.obj")
+
+
+@pytest.fixture(scope="module")
+def small_head(neutral) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 12k-face decimated neutral and its landmarks at the known frame."""
+    v, f = decimate(*neutral, 12000)
+    return v, f, detect_landmarks(v, f, up=UP, forward=FWD).points
+
+
+def test_neutral_known_orientation(neutral):
+    v, f = neutral
+    det = detect_landmarks_full(v, f, up=UP, forward=FWD)
+    lm = det.landmarks
+    assert lm.valid.sum() >= 470
+    assert lm.head_height == pytest.approx(v[:, 1].max() - v[:, 1].min())
+    # anchors reproduce the points, and lie on the given faces
+    np.testing.assert_allclose(evaluate_anchors(v, f, lm.face, lm.bary)[lm.valid],
+                               lm.points[lm.valid], atol=1e-9)
+    assert ((lm.bary >= 0) & (lm.bary <= 1)).all()
+    # the face is where it should be: nose tip (1) in front, chin (152) below the eyes
+    assert lm.points[1, 2] > lm.points[33, 2] and lm.points[152, 1] < lm.points[33, 1]
+    # subject's left eye corner (263) is on +X
+    assert lm.points[263, 0] > 0 > lm.points[33, 0]
+    # the lifted points fit the canonical template well
+    ok = lm.valid[:468]
+    s, rot, t = similarity_fit(template_landmarks()[:468][ok], lm.points[:468][ok])
+    fitted = s * template_landmarks()[:468][ok] @ rot.T + t
+    assert np.median(np.linalg.norm(fitted - lm.points[:468][ok], axis=1)) * MM < 5.0
+
+
+def test_random_identities(ict_dir, neutral):
+    v0, f = neutral
+    modes = np.stack([read_obj(ict_dir / f"identity{k:03d}.obj", faces=False)[0] - v0
+                      for k in range(20)])  # the 20 largest PCA modes
+    rng = np.random.default_rng(7)
+    for _ in range(2):
+        v = v0 + np.einsum("k,kvc->vc", rng.standard_normal(len(modes)), modes)
+        lm = detect_landmarks(v, f)  # orientation searched too
+        assert lm.valid.sum() >= 460
+        assert abs(lm.up @ UP) > 0.98 and abs(lm.forward @ FWD) > 0.98
+
+
+def _all_rotations() -> np.ndarray:
+    return Rotation.create_group("O").as_matrix()
+
+
+def test_24_axis_aligned_rotations(small_head):
+    v, f, ref = small_head
+    med, p90 = [], []
+    for rot in _all_rotations():
+        lm = detect_landmarks(v @ rot.T, f)
+        err = errors_mm(lm.points @ rot, ref)
+        assert len(err) >= 460
+        med.append(np.median(err))
+        p90.append(np.percentile(err, 90))
+    print(f"24 rotations: median {np.median(med):.2f} mm (worst {max(med):.2f}), "
+          f"p90 worst {max(p90):.2f} mm")
+    assert max(med) < AXIS_MEDIAN_MM and max(p90) < AXIS_P90_MM
+
+
+def test_random_tilts(small_head):
+    v, f, ref = small_head
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        rot = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
+        lm = detect_landmarks(v @ rot.T, f)
+        err = errors_mm(lm.points @ rot, ref)
+        print(f"tilt: median {np.median(err):.2f} mm, p90 {np.percentile(err, 90):.2f} mm")
+        assert np.median(err) < TILT_MEDIAN_MM and np.percentile(err, 90) < TILT_P90_MM
+
+
+def test_units_agree(small_head):
+    v, f, ref = small_head
+    for scale in (10.0, 0.01):  # mm, m
+        lm = detect_landmarks(v * scale, f, up=UP if scale > 1 else None,
+                              forward=FWD if scale > 1 else None)
+        assert lm.head_height == pytest.approx((v[:, 1].max() - v[:, 1].min()) * scale)
+        err = errors_mm(lm.points / scale, ref)
+        assert np.median(err) < AXIS_MEDIAN_MM and np.percentile(err, 90) < AXIS_P90_MM
+
+
+def test_remeshed_copy_agrees(small_head):
+    import pymeshlab
+
+    v, f, ref = small_head
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(v, f))
+    ms.meshing_isotropic_explicit_remeshing(iterations=2,
+                                            targetlen=pymeshlab.PercentageValue(0.8))
+    m = ms.current_mesh()
+    rv, rf = m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+    assert len(rf) != len(f)
+    lm = detect_landmarks(rv, rf, up=UP, forward=FWD)
+    err = errors_mm(lm.points, ref)
+    print(f"remeshed ({len(rf)} faces): median {np.median(err):.2f} mm, "
+          f"p90 {np.percentile(err, 90):.2f} mm")
+    assert np.median(err) < 1.5 and np.percentile(err, 90) < 4.0
+
+
+def _sphere() -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+def _box() -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    b = trimesh.creation.box(extents=(20.0, 25.0, 18.0))
+    return np.asarray(b.vertices), np.asarray(b.faces)
+
+
+@pytest.mark.parametrize("shape", [_sphere, _box], ids=["sphere", "box"])
+def test_non_heads_fail_cleanly(shape):
+    v, f = shape()
+    with pytest.raises(LandmarkError, match="--up/--forward") as info:
+        detect_landmarks(v, f)
+    assert "tried" in str(info.value)
+
+
+def test_bad_frame_is_rejected(neutral):
+    v, f = neutral
+    with pytest.raises(LandmarkError):
+        detect_landmarks(v, f, up=UP, forward=UP)
+
+
+def test_blendshapes_on_render(neutral):
+    det = detect_landmarks_full(*neutral, up=UP, forward=FWD)
+    scores = detect_blendshapes(det.front.rgb)
+    assert scores is not None and len(scores) == 52 and "_neutral" in scores
+    assert all(0.0 <= s <= 1.0 for s in scores.values())
+    assert "jawOpen" in scores and scores["jawOpen"] < 0.5
+
+
+def test_cli_end_to_end(tmp_path, small_head):
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    v, f, ref = small_head
+    head = tmp_path / "head.obj"
+    head.write_text("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in v)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
+    out, png = tmp_path / "lm.json", tmp_path / "lm.png"
+    args = ["landmarks", str(head), "-o", str(out), "--preview", str(png), "--up", "+Y",
+            "--forward", "+z"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    obj = json.loads(out.read_text())
+    assert obj["format"] == "toporig-landmarks/1"
+    assert set(obj) == {"format", "points", "face", "bary", "confidence", "up", "forward",
+                        "head_height"}
+    assert len(obj["points"]) == 478 and obj["up"] == [0.0, 1.0, 0.0]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    points, _ = load_landmarks_file(out)
+    assert np.median(errors_mm(points, ref)) < 0.5
+    # refuses to overwrite without --force
+    assert CliRunner().invoke(app, args).exit_code != 0
