@@ -131,6 +131,32 @@ def test_jaw_coupling_with_detected_landmarks(ict_dir: Path):
     _check_inserted(parts, lm, mesh.vertices.min(0), mesh.vertices.max(0))
 
 
+def test_only_jaw_controls_move_the_teeth(ict_dir: Path):
+    """With control names, lip controls (which move the lower-lip and chin skin) leave the teeth
+    still, as in ICT; without, mouthClose's Kabsch would lift them by centimetres."""
+    mesh = ict_welded(ict_dir)
+    lm = ict_detected_landmarks(ict_dir)
+    wm = mesh.corner_maps[0]
+    oral = find_oral_geometry(mesh, lm)
+    names = ("jawLeft", "jawForward", "mouthClose", "mouthShrugLower")
+    deltas = np.zeros((len(names),) + mesh.vertices.shape)
+    for k, name in enumerate(names):
+        deltas[k][wm] = ict_delta(ict_dir, name)
+    kw = dict(exclude_vertices=oral.vertices)
+    neutral = jaw_landmark_points(mesh.vertices, mesh.faces, lm, **kw)
+    moved = jaw_landmark_points(mesh.vertices, mesh.faces, lm, deltas, **kw)
+    args = (mesh.vertices[oral.upper_teeth], mesh.vertices[oral.lower_teeth],
+            mesh.vertices[oral.tongue], neutral, moved)
+    gated = teeth_targets(*args, controls=names)
+    err_mm = np.linalg.norm(gated.lower - deltas[:, oral.lower_teeth], axis=2) * 10
+    assert err_mm[:2].mean(1).max() < 2.0 and err_mm[:2].max() < 3.0  # jaw: ~1.5 mm mean
+    assert not gated.lower[2:].any() and np.abs(deltas[2:, oral.lower_teeth]).max() < 1e-3
+    ungated = teeth_targets(*args)
+    assert np.linalg.norm(ungated.lower[2], axis=1).mean() > 10 * 0.1  # > 1 cm for mouthClose
+    with pytest.raises(ValueError):
+        teeth_targets(*args, controls=names[:2])
+
+
 def _check_inserted(parts, lm: LandmarkSet, lo: np.ndarray, hi: np.ndarray) -> None:
     left, up, fwd = head_axes(lm.up, lm.forward)
     lip_front = float(np.min(lm.points[[0, 17]] @ fwd))

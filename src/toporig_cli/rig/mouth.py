@@ -10,7 +10,9 @@ Which landmarks: ``LOWER_JAW_LANDMARKS`` are the chin and the lower lip, the ski
 the mandible's front. The lateral jaw contour (132, 58, 172, 136, 150 ...) is left out: on ICT's
 jawOpen its skin lags the bone (the chin skin moves 4.05 cm where a rigid jaw would move it
 4.9 cm) and a Kabsch fit over the contour gives a 28-34 deg jaw rotation against ICT's 25.3 deg,
-a 14-16 mm mean lower-teeth error; chin + lower lip gives ~3 mm (see tests/test_mouth.py).
+a 14-16 mm mean lower-teeth error; the chin-and-lower-lip set gives ~2.6 mm. All skin-based
+fits under-rotate (~16 deg): the teeth match at the incisors, the error is largest at the
+molars (see tests/test_mouth.py).
 """
 
 from __future__ import annotations
@@ -24,9 +26,18 @@ from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.procedural_mouth import MouthFrame, mouth_frame
 
-LOWER_JAW_LANDMARKS: tuple[int, ...] = (152, 148, 377, 14, 87, 317, 17, 84, 314)
-"""MediaPipe points on the mandible's front: chin (152, 148, 377), inner lower lip (14, 87, 317),
-outer lower lip (17, 84, 314)."""
+LOWER_JAW_LANDMARKS: tuple[int, ...] = (152, 148, 377, 175, 199, 200, 201, 421, 18, 83, 313,
+                                         17, 84, 314, 14, 87, 317)
+"""MediaPipe points on the mandible's front: chin (152, 148, 377, 175, 199, 200, 201, 421),
+below the lip (18, 83, 313), outer lower lip (17, 84, 314), inner lower lip (14, 87, 317).
+On ICT's jawOpen with detected landmarks this set gives a 2.6 mm mean lower-teeth error; the
+chin alone 18 mm, the outer lip alone 17 mm, chin + lips without 18/83/313/175-201 3.4 mm."""
+
+JAW_CONTROLS: tuple[str, ...] = ("jawForward", "jawLeft", "jawOpen", "jawRight")
+"""The controls whose teeth motion is the jaw's (``teeth_targets(controls=...)``). In ICT these
+are the only 4 of the 53 shapes that move the lower teeth. The lip controls move the lower lip
+and chin skin with the jaw still: a Kabsch fit on them moves the teeth by up to 23 mm mean
+(mouthClose; mouthShrugLower 10 mm, mouthRight 9 mm, mouthPucker 8 mm, cheekPuff 6 mm)."""
 
 UPPER_FACE_LANDMARKS: tuple[int, ...] = (1, 4, 6, 168, 197, 195, 33, 133, 362, 263)
 """Rigid upper-face points (nose bridge and eye corners) for following a moving head."""
@@ -249,7 +260,8 @@ def teeth_targets(upper_vertices: np.ndarray, lower_vertices: np.ndarray,
                   tongue_vertices: np.ndarray, jaw_landmarks_neutral: np.ndarray,
                   jaw_landmarks_per_control: np.ndarray,
                   upper_landmarks_neutral: np.ndarray | None = None,
-                  upper_landmarks_per_control: np.ndarray | None = None) -> TeethTargets:
+                  upper_landmarks_per_control: np.ndarray | None = None,
+                  controls: tuple[str, ...] | list[str] | None = None) -> TeethTargets:
     """Rigid dental motion for K controls (App. C, dental motion).
 
     Args:
@@ -259,9 +271,18 @@ def teeth_targets(upper_vertices: np.ndarray, lower_vertices: np.ndarray,
         upper_landmarks_neutral, upper_landmarks_per_control: optional (M, 3), (K, M, 3)
             upper-face landmarks; when given, the upper teeth follow their rigid motion (a
             control that moves the whole head), otherwise they do not move.
+        controls: optional (K,) ICT names of the controls. When given, only ``JAW_CONTROLS``
+            move the lower teeth and tongue (their Kabsch motion); the others leave them fixed
+            (identity), as ICT does. Without it every control gets its Kabsch motion, as the
+            paper writes it. The rig should pass it (see ``JAW_CONTROLS`` for why).
     """
     r, t = jaw_transforms(jaw_landmarks_neutral, jaw_landmarks_per_control)
     k = len(r)
+    if controls is not None:
+        if len(controls) != k:
+            raise ValueError(f"{len(controls)} control names for {k} controls")
+        still = ~np.isin(np.asarray(controls, dtype=object), JAW_CONTROLS)
+        r[still], t[still] = np.eye(3), 0.0
     if upper_landmarks_neutral is not None and upper_landmarks_per_control is not None:
         ru, tu = jaw_transforms(upper_landmarks_neutral, upper_landmarks_per_control)
         upper = rigid_deltas(upper_vertices, ru, tu)
