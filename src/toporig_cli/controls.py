@@ -91,6 +91,11 @@ BLINKS: tuple[str, ...] = ("eyeBlink_L", "eyeBlink_R")
 REFINEMENT: tuple[str, ...] = tuple(ICT_NAMES[au] for au in (24, 25, 26, 27, 28, 33, 34, 40))
 """Mesh-only refinement streams of stage 2: AU24, 25, 26, 27, 28, 33, 34, 40."""
 
+STREAM2_DROPPED: tuple[str, ...] = ("eyeBlink_L", "eyeBlink_R", "eyeWide_L", "eyeWide_R")
+"""Controls left out of the transferred (remeshed) stream: their transferred targets are
+unreliable (measured by ``data.transfer.measure_transfer_error``: 28-48% relative error against
+the known answer, against under 10% for most controls; the thin lids mix across the eye opening)."""
+
 ARKIT_NAMES: tuple[str, ...] = (
     "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
     "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "eyeBlinkLeft", "eyeBlinkRight",

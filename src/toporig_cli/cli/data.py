@@ -1,0 +1,56 @@
+"""``toporig data build``: generate the training set from ICT FaceKit."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from toporig_cli.cli.app import app
+from toporig_cli.cli.common import console, progress
+
+data_app = typer.Typer(no_args_is_help=True, help="Training data from ICT FaceKit.")
+app.add_typer(data_app, name="data")
+
+
+@data_app.command("build")
+def build_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Data directory to write (resumed if it exists).")],
+    ict: Annotated[str | None, typer.Option("--ict", help="FaceXModel folder or the folder holding FaceXModel.tar.xz (default: $TOPORIG_ICT, then the user cache).")] = None,
+    identities: Annotated[int, typer.Option("--identities", "-n", min=1, help="Number of identities.")] = 100,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed (samples are deterministic per seed and identity).")] = 0,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
+    transfer_per_identity: Annotated[int, typer.Option("--transfer-per-identity", min=0, help="Remeshed transferred samples per identity.")] = 1,
+    time_limit: Annotated[float | None, typer.Option("--time-limit", min=0.0, help="Minutes after which no new identity starts (the manifest covers what finished).")] = None,
+    no_landmarks: Annotated[bool, typer.Option("--no-landmarks", help="Skip the detector; use the ICT template embedding for every sample.")] = False,
+) -> None:
+    """Build ICT-topology and remeshed-transferred samples with landmarks.
+
+    Example: toporig data build --ict ../shared/ict-facekit --out data_cache/d1 -n 400 -j 2
+    """
+    from toporig_cli.data.build import BuildSettings, build_dataset
+
+    settings = BuildSettings(identities=identities, seed=seed,
+                             transfer_per_identity=transfer_per_identity,
+                             landmarks=not no_landmarks)
+    interactive = sys.stderr.isatty()
+    if not interactive:
+        logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                            format="%(asctime)s %(levelname)s %(message)s")
+    with progress() as bar:
+        task = bar.add_task("building", total=identities, info="")
+
+        def on_progress(done: int, total: int, info: str) -> None:
+            bar.update(task, completed=done, info=info)
+            if not interactive and (done % 5 == 0 or done == total):
+                print(f"{done}/{total} identities ({info})", file=sys.stderr, flush=True)
+
+        manifest = build_dataset(ict, out, settings, jobs=jobs, on_progress=on_progress,
+                                 time_limit=None if time_limit is None else 60.0 * time_limit)
+    c = manifest["counts"]
+    console.print(f"{out}: {c['identities']} identities, {c['samples']} samples "
+                  f"({c['ict']} ict, {c['transfer']} transfer), {c['bytes'] / 1e6:.1f} MB, "
+                  f"{c['failed_identities']} failed, {c['landmark_fallback']} landmark fallbacks")
