@@ -222,7 +222,7 @@ def parse_ply(data: bytes, path: Path) -> Primitive:
     key = next((k for k in ("vertex_indices", "vertex_index") if k in face), None)
     if face and key is None:
         raise MeshFormatError(f"{path}: PLY face element has no vertex_indices list")
-    if key is not None:
+    if key is not None and len(face[key]):
         lists = face[key]
         short = [len(r) < 3 for r in lists] if isinstance(lists, list) else \
             ([True] * len(lists) if lists.shape[1] < 3 else [])
