@@ -20,7 +20,8 @@ from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet
 
 UPPER_TEETH = np.arange(17039, 19247)
 LOWER_TEETH = np.arange(19247, 21451)
-EYEBALL_POS_X = np.arange(21451, 23021)  # subject's left (+X): sclera 21451-22220, inner 22221-23020
+# subject's left (+X) eye: sclera shell 21451-22220, inner sphere 22221-23020
+EYEBALL_POS_X = np.arange(21451, 23021)
 EYEBALL_NEG_X = np.arange(23021, 24591)
 
 # MediaPipe index -> ICT 68-landmark index
@@ -69,7 +70,8 @@ def ict_landmark68(ict_dir: Path) -> np.ndarray:
 @lru_cache(maxsize=2)
 def ict_welded(ict_dir: Path) -> WeldedMesh:
     v, f = ict_neutral(ict_dir)
-    asset = Asset(path=Path("ict.obj"), format="obj", primitives=[Primitive(positions=v, triangles=f)])
+    asset = Asset(path=Path("ict.obj"), format="obj",
+                  primitives=[Primitive(positions=v, triangles=f)])
     return weld(asset)
 
 

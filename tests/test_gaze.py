@@ -34,7 +34,8 @@ def _assert_rigid(points: np.ndarray, deltas: np.ndarray, center: np.ndarray, ra
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+    cos = a @ b / np.linalg.norm(a) / np.linalg.norm(b)
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
 
 
 def test_fit_sphere_recovers_center_and_radius():

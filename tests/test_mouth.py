@@ -157,6 +157,29 @@ def test_only_jaw_controls_move_the_teeth(ict_dir: Path):
         teeth_targets(*args, controls=names[:2])
 
 
+def test_find_oral_geometry_on_procedural_mouth(ict_dir: Path):
+    """Detection on another layout: ICT's skin with its oral geometry stripped, plus our
+    inserted parts as separate primitives (per-tooth components, gum tubes, a tongue, a bag)."""
+    v, f = ict_neutral(ict_dir)
+    keep = ((f < 14062) | (f >= 21451)).all(1)
+    lm = ict_detected_landmarks(ict_dir)
+    parts = build_inner_mouth(lm)
+    prims = [Primitive(positions=v, triangles=f[keep])] + [p.to_primitive() for p in parts]
+    mesh = weld(Asset(path=Path("m.obj"), format="obj", primitives=prims))
+    free = LandmarkSet(points=lm.points, face=np.full(478, -1), bary=lm.bary,
+                       confidence=lm.confidence, up=lm.up, forward=lm.forward,
+                       head_height=lm.head_height)
+    oral = find_oral_geometry(mesh, free)
+    expect = {"gums_upper": "upper_teeth", "teeth_upper": "upper_teeth",
+              "gums_lower": "lower_teeth", "teeth_lower": "lower_teeth", "tongue": "tongue"}
+    for k, part in enumerate(parts):
+        ids = set(mesh.corner_maps[k + 1].tolist())
+        if part.role in expect:
+            assert ids <= set(getattr(oral, expect[part.role]).tolist()), part.role
+        else:  # the bag spans both jaws and is blended
+            assert ids <= set(oral.bag.tolist()) | set(oral.mixed.tolist())
+
+
 def _check_inserted(parts, lm: LandmarkSet, lo: np.ndarray, hi: np.ndarray) -> None:
     left, up, fwd = head_axes(lm.up, lm.forward)
     lip_front = float(np.min(lm.points[[0, 17]] @ fwd))
@@ -186,8 +209,9 @@ def test_build_inner_mouth_on_ict(ict_dir: Path):
     # the inserted lower teeth follow ICT's jawOpen rigidly
     delta = np.zeros_like(mesh.vertices)
     delta[mesh.corner_maps[0]] = ict_delta(ict_dir, "jawOpen")
-    r, t = lower_jaw_rigid_motion(jaw_landmark_points(mesh.vertices, mesh.faces, lm),
-                                  jaw_landmark_points(mesh.vertices, mesh.faces, lm, delta[None])[0])
+    neutral = jaw_landmark_points(mesh.vertices, mesh.faces, lm)
+    r, t = lower_jaw_rigid_motion(
+        neutral, jaw_landmark_points(mesh.vertices, mesh.faces, lm, delta[None])[0])
     lower = next(p for p in parts if p.role == "teeth_lower")
     d = rigid_deltas(lower.positions, r[None], t[None], lower.jaw_weight)[0]
     _pairwise_preserved(lower.positions, d, 1e-9)

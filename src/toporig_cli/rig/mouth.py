@@ -50,9 +50,10 @@ class OralParts:
     Attributes:
         upper_teeth, lower_teeth: teeth (or whole dental-arch meshes) of each jaw.
         tongue: a separate tongue component (empty when there is none or it is merged).
-        bag: a separate mouth-interior component (empty when it is part of the face surface).
-        mixed: vertices of components that span both jaws (e.g. gums+tongue in one piece);
-            they move by ``jaw_weight``.
+        bag: a separate mouth-interior component (empty when it is part of the face surface;
+            ICT's gums+tongue+palate piece lands here), jaw weight blended by height.
+        mixed: vertices of other components that span both jaws (e.g. both arches in one
+            mesh); they move by ``jaw_weight`` (0 or 1 by height).
         vertices: (M,) all of the above.
         jaw_weight: (M,) float64 per ``vertices``: 0 upper face, 1 lower jaw, blended in between.
         components: {role: component ids}.
@@ -82,19 +83,20 @@ def find_oral_geometry(mesh: WeldedMesh, landmarks: LandmarkSet,
                        exclude_components: tuple[int, ...] = ()) -> OralParts:
     """Detect teeth, tongue, mouth bag components behind the lips (geometry only).
 
-    A component is oral when it has at least 4 faces, is not the face surface (its bbox diagonal is under 3 W, W the
-    mouth width, and it does not hold a lip landmark's face), and its centroid lies behind the
+    A component is oral when it has at least 4 faces, is not the face surface (its bbox
+    diagonal is under 3 W, W the mouth width, and it does not hold a lip landmark's face), and its centroid lies behind the
     lips (0.3 W in front of the inner-lip midpoint to 2.2 W behind it), within 1.0 W of the
     midline and 1.0 W below / 0.8 W above the lips. Eyes (``exclude_components``) are skipped.
 
     Roles, in the mouth frame (``procedural_mouth.MouthFrame``):
-        - tooth-sized (largest extent under 0.6 W, roots included; second under 0.3 W): a tooth, upper or lower by its centroid against
-          the split height (the widest gap between tooth heights, else the lip line);
+        - tooth-sized (largest extent under 0.6 W, roots included; second under 0.3 W): a
+          tooth, upper or lower by its centroid against the split height (the widest gap between tooth heights, else the lip line);
         - arch-shaped (no vertex within 0.12 W of its centroid in the left/forward plane) and on
           one side of that height: a dental-arch mesh (teeth with or without gums) of that jaw;
         - on one side and not arch-shaped: below, a tongue; above, upper teeth/palate;
         - spanning both jaws: the bag when it is wider than 1.2 W and encloses the others'
-          centroids, else mixed; both move per vertex, by height.
+          centroids (its jaw weight blends by height, ``height_jaw_weight``), else mixed (its
+          vertices below the split height follow the jaw, the rest stay).
     """
     fr = mouth_frame(landmarks)
     W = fr.width
@@ -121,7 +123,8 @@ def find_oral_geometry(mesh: WeldedMesh, landmarks: LandmarkSet,
     x, y, z = centroid.T
     n_faces = np.bincount(labels[mesh.faces[:, 0]], minlength=n_comp) if len(mesh.faces) \
         else np.zeros(n_comp, np.int64)
-    oral = ((n_faces >= 4) & (np.linalg.norm(extent, axis=1) < 3 * W) & (z <= 0.3 * W) & (z >= -2.2 * W)
+    oral = ((n_faces >= 4) & (np.linalg.norm(extent, axis=1) < 3 * W)
+            & (z <= 0.3 * W) & (z >= -2.2 * W)
             & (np.abs(x) <= 1.0 * W) & (y >= -1.0 * W) & (y <= 0.8 * W))
     for c in set(face_comps) | set(exclude_components):
         if 0 <= c < n_comp:
@@ -178,11 +181,13 @@ def _parts(fr: MouthFrame, upper, lower, tongue, bag, mixed, labels: np.ndarray,
     roles = {"upper_teeth": ids(upper), "lower_teeth": ids(lower), "tongue": ids(tongue),
              "bag": ids(bag), "mixed": ids(mixed)}
     allv = np.concatenate(list(roles.values()))
-    weight = np.concatenate([np.zeros(len(roles["upper_teeth"])), np.ones(len(roles["lower_teeth"])),
+    weight = np.concatenate([np.zeros(len(roles["upper_teeth"])),
+                             np.ones(len(roles["lower_teeth"])),
                              np.ones(len(roles["tongue"]))])
-    blended = np.concatenate([roles["bag"], roles["mixed"]])
-    if len(blended):
-        weight = np.concatenate([weight, height_jaw_weight(local[blended, 1], split, fr.width)])
+    # the bag's walls blend smoothly; a mixed piece (e.g. both arches in one mesh) splits hard
+    # at the split height, so each jaw's part stays rigid
+    weight = np.concatenate([weight, height_jaw_weight(local[roles["bag"], 1], split, fr.width),
+                             (local[roles["mixed"], 1] < split).astype(float)])
     height = float(fr.origin @ fr.up + split)
     return OralParts(**roles, vertices=allv.astype(np.int64), jaw_weight=weight,
                      components={"upper_teeth": list(upper), "lower_teeth": list(lower),

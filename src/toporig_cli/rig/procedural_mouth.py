@@ -347,7 +347,8 @@ def _dentition(frame: MouthFrame, upper: bool, half_width: float, depth: float, 
 
 
 def build_inner_mouth(landmarks: LandmarkSet, up: np.ndarray | None = None,
-                      forward: np.ndarray | None = None, scale: float = 1.0) -> list[ExtraPrimitive]:
+                      forward: np.ndarray | None = None, scale: float = 1.0
+                      ) -> list[ExtraPrimitive]:
     """Procedural inner mouth behind the lips: bag, upper/lower teeth and gums, tongue.
 
     Args:
