@@ -244,7 +244,7 @@ def rigid_deltas(points: np.ndarray, rotations: np.ndarray, translations: np.nda
     """(K, n, 3) deltas w (R q + t - q) of (n, 3) points under (K, 3, 3), (K, 3) motions;
     ``weight`` (n,) or scalar (1 = rigid)."""
     q = np.asarray(points, float)
-    moved = np.einsum("kij,nj->kni", rotations, q) + translations[:, None, :]
+    moved = np.matmul(q[None], np.transpose(rotations, (0, 2, 1))) + translations[:, None, :]
     w = np.broadcast_to(np.asarray(weight, float), (len(q),))
     return (moved - q[None]) * w[None, :, None]
 
