@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +87,11 @@ def test_zero_targets_round_trip(source, tmp_path):
         assert len(got["targets"]) == n_old + len(NAMES)
         for t in got["targets"][n_old:]:
             assert not t["POSITION"].any()
+    # names through pygltflib; every primitive of a mesh has as many targets as names
+    for mesh in g.meshes:
+        names = mesh.extras["targetNames"]
+        assert names[-len(NAMES):] == NAMES and mesh.weights == [0.0] * len(names)
+        assert all(len(p.targets) == len(names) for p in mesh.primitives)
     # the same through trimesh, which applies no processing with process=False
     scene = trimesh.load(out, process=False)
     geoms = list(scene.geometry.values())
@@ -350,4 +354,3 @@ def test_ict_export_speed(ict_dir, tmp_path):
     t0 = time.perf_counter()
     write_gltf(asset, w.scatter(d), [f"t{i}" for i in range(52)], tmp_path / "ict.glb", welded=w)
     assert time.perf_counter() - t0 < 10
-    shutil.rmtree(tmp_path)
