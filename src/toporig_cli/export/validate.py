@@ -26,11 +26,15 @@ class ValidatorMissing(ExportError):
 
 
 def validator_dir() -> Path:
-    """The folder holding ``validate.mjs`` (``$TOPORIG_GLTF_VALIDATOR`` or the repo's
-    ``tools/validator``)."""
+    """The folder holding ``validate.mjs``: ``$TOPORIG_GLTF_VALIDATOR``, else the checkout's
+    ``tools/validator`` (editable install), else ``./tools/validator``."""
     env = os.environ.get("TOPORIG_GLTF_VALIDATOR")
     if env:
         return Path(env)
+    for cand in (Path(__file__).resolve().parents[3] / "tools" / "validator",
+                 Path.cwd() / "tools" / "validator"):
+        if (cand / "validate.mjs").is_file():
+            return cand
     return Path(__file__).resolve().parents[3] / "tools" / "validator"
 
 

@@ -197,10 +197,10 @@ def buffer_view_bytes(doc: dict, buffers: list[bytes], index: int, path: Path) -
 
 def _strided(doc: dict, buffers: list[bytes], view_index: int, offset: int, count: int,
              ncomp: int, dtype: np.dtype, path: Path, what: str) -> np.ndarray:
-    view = (doc.get("bufferViews", []) or [])[view_index] if 0 <= view_index < len(
-        doc.get("bufferViews", []) or []) else None
-    if view is None:
+    views = doc.get("bufferViews", []) or []
+    if not isinstance(view_index, int) or not 0 <= view_index < len(views):
         raise MeshFormatError(f"{path}: {what} uses missing bufferView {view_index}")
+    view = views[view_index]
     data = buffer_view_bytes(doc, buffers, view_index, path)
     elem = ncomp * dtype.itemsize
     stride = int(view.get("byteStride", 0)) or elem

@@ -73,15 +73,14 @@ def _floats(rows: list[str], width: int, key: str, text: str, path: Path) -> np.
         flat = _fromstring(joined, np.float64)
         if flat is None:
             flat = np.array(joined.split(), dtype=np.float64)  # raises on the bad number
-        if len(flat) % len(rows) == 0 and len(flat) // len(rows) >= width:
+        counts = np.fromiter(map(len, map(str.split, rows)), np.int64, len(rows))
+        if counts.min() >= width and (counts == counts[0]).all():
             return flat.reshape(len(rows), -1)
-        split = list(map(str.split, rows))
-        counts = np.fromiter(map(len, split), np.int64, len(split))
         if counts.min() < width:
             k = int(np.argmax(counts < width))
             raise MeshFormatError(f"{path}:{_line_of(text, key, k)}: '{key}' needs {width} "
                                   f"numbers, found {counts[k]}")
-        common = int(counts.min())
+        common = int(counts.min())  # e.g. "v x y z" mixed with "v x y z r g b": keep xyz
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         cols = starts[:, None] + np.arange(common)
         return flat[cols]
