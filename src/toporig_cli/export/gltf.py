@@ -41,13 +41,15 @@ from toporig_cli.core.asset import Asset, Material
 from toporig_cli.core.files import atomic_write_bytes
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import ExportError
-from toporig_cli.io.gltf import read_accessor
+from toporig_cli.io.gltf import read_accessor, sniff_mime
 
 log = logging.getLogger(__name__)
 
 ARRAY_BUFFER = 34962
 ELEMENT_ARRAY_BUFFER = 34963
 FLOAT = 5126
+NORMAL_CHUNK = 8
+"""Targets whose displaced normals are computed at once (bounds temporary memory)."""
 
 
 @dataclass
@@ -218,7 +220,10 @@ def normal_deltas(asset: Asset, targets: Sequence[np.ndarray],
     for t, m in zip(targets, w.corner_maps):
         dw[:, m] = t
     n0 = vertex_normals(w.vertices, w.faces)
-    nk = vertex_normals(w.vertices[None] + dw, w.faces)
+    nk = np.empty_like(dw)
+    for start in range(0, k, NORMAL_CHUNK):  # bounded memory: (chunk, F, 3) temporaries
+        nk[start:start + NORMAL_CHUNK] = vertex_normals(
+            w.vertices[None] + dw[start:start + NORMAL_CHUNK], w.faces)
     out: list[np.ndarray | None] = []
     for p, m in zip(asset.primitives, w.corner_maps):
         if p.normals is None or k == 0:
@@ -336,9 +341,7 @@ def _from_input(asset: Asset) -> tuple[dict, _Builder]:
     for i, (data, mime) in enumerate(asset.meta.get("gltf_images", [])):
         img = doc["images"][i]
         if "uri" in img and data is not None:
-            from toporig_cli.io.gltf import _sniff_mime
-
-            mime = mime or _sniff_mime(data) or img.get("mimeType", "")
+            mime = mime or sniff_mime(data) or img.get("mimeType", "")
             if not mime:
                 log.warning("image %d has an unknown type; keeping its uri", i)
                 continue

@@ -165,17 +165,22 @@ def load_images(doc: dict, buffers: list[bytes], path: Path,
                 log.warning("%s", exc)
                 out.append((None, mime))
                 continue
-            out.append((data, mime or uri_mime or _sniff_mime(data)))
+            out.append((data, mime or uri_mime or sniff_mime(data)))
         else:
             out.append((None, mime))
     return out
 
 
-def _sniff_mime(data: bytes) -> str:
+def sniff_mime(data: bytes) -> str:
+    """Image MIME type from magic bytes (PNG, JPEG, WebP, KTX2); "" when unknown."""
     if data[:8] == b"\x89PNG\r\n\x1a\n":
         return "image/png"
     if data[:3] == b"\xff\xd8\xff":
         return "image/jpeg"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "image/webp"
+    if data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n":
+        return "image/ktx2"
     return ""
 
 
