@@ -158,6 +158,22 @@ def test_remeshed_copy_agrees(small_head):
     assert np.median(err) < 1.5 and np.percentile(err, 90) < 4.0
 
 
+def test_occluder_is_not_landed_on(small_head):
+    """A strip hovering 2.5 cm in front of the brow: landmarks behind it are taken from a side
+    view or flagged, never placed on the strip."""
+    import trimesh
+
+    v, f, ref = small_head
+    strip = trimesh.creation.box(extents=(5.0, 1.2, 0.3))
+    strip.apply_translation([3.0, 4.6, 14.5])
+    vv = np.r_[v, strip.vertices]
+    ff = np.r_[f, np.asarray(strip.faces) + len(v)]
+    lm = detect_landmarks(vv, ff, up=UP, forward=FWD)
+    assert not (lm.face >= len(f)).any()
+    assert lm.valid.sum() >= 440
+    assert np.median(errors_mm(lm.points, ref)) < AXIS_MEDIAN_MM
+
+
 def _sphere() -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 

@@ -1,7 +1,9 @@
 """Lift 2D landmarks onto the surface: pixel -> camera ray -> first hit (face id, barycentrics).
 
-A landmark whose ray misses the mesh, or hits it at a grazing angle, is flagged (face -1, NaN
-point, confidence 0), never invented.
+A landmark whose ray misses the mesh, hits it at a grazing angle, or hits at a depth that
+disagrees with MediaPipe's own relative depth estimate (an occluder in front, or a gap to a
+surface far behind; ``depth_outliers``) is flagged (face -1, NaN point, confidence 0), never
+invented.
 
 Multi-view combination (``combine_views``): the frontal view is eligible for every landmark; a
 view yawed toward the subject's left (right) is eligible only for landmarks on that half of the
@@ -23,6 +25,9 @@ GRAZING_COS = 0.08
 """Hits whose |cos(ray, normal)| is below this are treated as misses."""
 SIDE_MARGIN = 1.0
 """Template |x| (cm) beyond which a landmark belongs to one side of the face."""
+OCCLUSION_FRACTION = 0.25
+"""Depth disagreement with MediaPipe's own depth (fraction of the face width) that flags a
+hit as occluded."""
 
 
 @dataclass
@@ -46,8 +51,33 @@ class Lift:
         return self.face >= 0
 
 
-def lift_pixels(target: RayTarget, camera: Camera, pixels: np.ndarray) -> Lift:
-    """Cast rays through ``pixels`` (L, 2) of ``camera`` onto ``target``."""
+def depth_outliers(camera: Camera, points: np.ndarray, mp_depth: np.ndarray) -> np.ndarray:
+    """(L,) bool: hits whose camera depth disagrees with MediaPipe's own relative depth
+    ``mp_depth`` (L,) by more than ``OCCLUSION_FRACTION`` of the face width, after a robust
+    affine fit depth ~ a + b * mp_depth. Catches rays stopped by an occluder (hair, a hat brim)
+    or passing through a gap to a surface far behind."""
+    ok = np.isfinite(points).all(1) & np.isfinite(mp_depth)
+    out = np.zeros(len(points), bool)
+    if ok.sum() < 50:
+        return out
+    cam = camera.to_camera(points[ok])
+    width = float(np.ptp(cam[:, 0]))
+    z, m = cam[:, 2], mp_depth[ok]
+    inl = np.ones(len(z), bool)
+    for _ in range(3):  # least squares, then refit on inliers
+        a_mat = np.c_[np.ones(inl.sum()), m[inl]]
+        coef = np.linalg.lstsq(a_mat, z[inl], rcond=None)[0]
+        res = z - (coef[0] + coef[1] * m)
+        inl = np.abs(res) < max(3.0 * np.median(np.abs(res[inl])), 0.02 * width)
+    out[np.flatnonzero(ok)] = np.abs(res) > OCCLUSION_FRACTION * width
+    return out
+
+
+def lift_pixels(target: RayTarget, camera: Camera, pixels: np.ndarray,
+                mp_depth: np.ndarray | None = None) -> Lift:
+    """Cast rays through ``pixels`` (L, 2) of ``camera`` onto ``target``; with MediaPipe's
+    relative depths ``mp_depth`` (L,), hits inconsistent with them are flagged too
+    (``depth_outliers``)."""
     pixels = np.asarray(pixels, np.float64)
     ok = np.isfinite(pixels).all(1)
     origins, dirs = camera.pixel_rays(np.where(ok[:, None], pixels, 0.0))
@@ -59,6 +89,9 @@ def lift_pixels(target: RayTarget, camera: Camera, pixels: np.ndarray) -> Lift:
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     cos = np.abs(np.einsum("nc,nc->n", n, dirs))
     keep = hit & (cos >= GRAZING_COS)
+    if mp_depth is not None:
+        keep &= ~depth_outliers(camera, np.where(keep[:, None], points, np.nan),
+                                np.asarray(mp_depth, np.float64))
     return Lift(face=np.where(keep, face, -1),
                 bary=np.where(keep[:, None], bary, 0.0),
                 points=np.where(keep[:, None], points, np.nan),

@@ -105,7 +105,7 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
     lm = det.detect(front.rgb)
     if lm is None:
         raise _fail("no face found in the frontal render", tried + ["frontal view: no face"])
-    lifts: list[Lift] = [lift_pixels(target, cam, lm[:, :2])]
+    lifts: list[Lift] = [lift_pixels(target, cam, lm[:, :2], lm[:, 2])]
     yaws = [0.0]
     face_pts = lifts[0].points[lifts[0].valid]
     for yaw in side_yaws:
@@ -117,7 +117,7 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
         slm = det.detect(render(None, None, scam, target=target, **shading).rgb)
         if slm is None:
             continue
-        lifts.append(lift_pixels(target, scam, slm[:, :2]))
+        lifts.append(lift_pixels(target, scam, slm[:, :2], slm[:, 2]))
         yaws.append(yaw)
     lift = combine_views(lifts, side_eligibility(template_landmarks(), yaws))
     found = int(lift.valid.sum())
