@@ -130,6 +130,14 @@ def test_random_tilts(small_head):
         assert np.median(err) < TILT_MEDIAN_MM and np.percentile(err, 90) < TILT_P90_MM
 
 
+def test_up_only_override(small_head):
+    v, f, ref = small_head
+    rot = Rotation.from_euler("zx", [90, 90], degrees=True).as_matrix()
+    lm = detect_landmarks(v @ rot.T, f, up=rot @ UP)  # forward searched around the given up
+    np.testing.assert_allclose(lm.up, rot @ UP, atol=1e-9)
+    assert np.median(errors_mm(lm.points @ rot, ref)) < AXIS_MEDIAN_MM
+
+
 def test_units_agree(small_head):
     v, f, ref = small_head
     for scale in (10.0, 0.01):  # mm, m
@@ -193,7 +201,8 @@ def test_non_heads_fail_cleanly(shape):
     v, f = shape()
     with pytest.raises(LandmarkError, match="--up/--forward") as info:
         detect_landmarks(v, f)
-    assert "tried" in str(info.value)
+    assert "tried" in str(info.value) and "--landmarks" in str(info.value)
+    print(info.value)
 
 
 def test_bad_frame_is_rejected(neutral):
@@ -234,3 +243,32 @@ def test_cli_end_to_end(tmp_path, small_head):
     assert np.median(errors_mm(points, ref)) < 0.5
     # refuses to overwrite without --force
     assert CliRunner().invoke(app, args).exit_code != 0
+
+
+def test_asset_shading_texture_and_colors():
+    import cv2
+
+    from toporig_cli.core.asset import Asset, Material, Primitive
+    from toporig_cli.core.weld import weld
+    from toporig_cli.landmarks import Camera, render
+    from toporig_cli.landmarks.pipeline import asset_shading
+
+    quad = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    tris = np.array([[0, 1, 2], [0, 2, 3]])
+    tex = np.zeros((4, 4, 3), np.uint8)
+    tex[:, :, 2] = 255  # BGR red
+    png = cv2.imencode(".png", tex)[1].tobytes()
+    left = Primitive(positions=quad * 0.5 - [1.0, 0, 0], triangles=tris,
+                     colors=np.tile([0.0, 1.0, 0.0, 1.0], (4, 1)))
+    right = Primitive(positions=quad * 0.5 + [1.0, 0, 0], triangles=tris, material=0,
+                      uv=(quad[:, :2] + 1) / 2)
+    asset = Asset(path=Path("x.glb"), format="glb", primitives=[left, right],
+                  materials=[Material(name="skin", texture=png, texture_mime="image/png")])
+    welded = weld(asset)
+    shading = asset_shading(asset, welded)
+    assert shading["uv"].shape == (len(welded.faces), 3, 2)
+    assert shading["vertex_colors"].shape == (len(welded.vertices), 4)
+    cam = Camera.look_at([0, 0, 8.0], [0, 0, 0], [0, 1.0, 0], width=64, height=64)
+    rgb = render(welded.vertices, welded.faces, cam, **shading).rgb.astype(int)
+    assert rgb[32, 9, 1] > 200 and rgb[32, 9, 0] < 10  # left: green vertex colour
+    assert rgb[32, 55, 0] > 200 and rgb[32, 55, 1] < 10  # right: red texture

@@ -170,8 +170,8 @@ def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarra
                      forward: np.ndarray | None = None, size: int = SEARCH_SIZE,
                      **shading) -> Orientation:
     """Search the head's (up, forward); either may be fixed by the caller (the other is then
-    searched among the axes perpendicular to it). Returns ``fit=None`` if no candidate
-    worked."""
+    searched among the axes perpendicular to it). Candidates are rendered at ``size`` pixels,
+    then at twice that if no face was found. Returns ``fit=None`` if no candidate worked."""
     tried: list[str] = []
     best: tuple[float, np.ndarray, np.ndarray, FitScore] | None = None
     if forward is not None:
@@ -184,29 +184,32 @@ def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarra
             fwds = [e[2], -e[2], e[0], -e[0]]
     else:
         fwds = list(AXES)
-    for f in fwds:
-        if up is not None:
-            ref_up = np.asarray(up, np.float64)
-            rolls = [0]
-        else:
-            ref_up = AXES[np.argmin(np.abs(AXES @ f))]
-            ref_up = ref_up - f * (ref_up @ f)
-            rolls = [0, 1, 2, 3]
-        frame = head_frame(ref_up, f)
-        cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
-        rgb = render(None, None, cam, target=target, **shading).rgb
-        for k in rolls:
-            fit, _ = _fit_image(target, detector, rgb, cam, k)
-            label = f"forward {_axis_name(f)} roll {90 * k}"
-            if fit is None:
-                tried.append(f"{label}: no face")
-                continue
-            tried.append(f"{label}: fit residual {fit.residual:.3f}, asymmetry "
-                         f"{fit.symmetry:.3f}, {fit.count} points")
-            if np.isfinite(fit.score) and (best is None or fit.score < best[0]):
-                best = (fit.score, frame[1], f, fit)
-            if fit.residual < GOOD_RESIDUAL:
-                break  # the detector copes with roll; other rolls would find the same face
+    for size in (size, 2 * size):  # a small face (a bust, a body) may need more pixels
+        for f in fwds:
+            if up is not None:
+                ref_up = np.asarray(up, np.float64)
+                rolls = [0]
+            else:
+                ref_up = AXES[np.argmin(np.abs(AXES @ f))]
+                ref_up = ref_up - f * (ref_up @ f)
+                rolls = [0, 1, 2, 3]
+            frame = head_frame(ref_up, f)
+            cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
+            rgb = render(None, None, cam, target=target, **shading).rgb
+            for k in rolls:
+                fit, _ = _fit_image(target, detector, rgb, cam, k)
+                label = f"forward {_axis_name(f)} roll {90 * k} at {size} px"
+                if fit is None:
+                    tried.append(f"{label}: no face")
+                    continue
+                tried.append(f"{label}: fit residual {fit.residual:.3f}, asymmetry "
+                             f"{fit.symmetry:.3f}, {fit.count} points")
+                if np.isfinite(fit.score) and (best is None or fit.score < best[0]):
+                    best = (fit.score, frame[1], f, fit)
+                if fit.residual < GOOD_RESIDUAL:
+                    break  # the detector copes with roll; other rolls would find the same face
+        if best is not None:
+            break
     if best is None:
         return Orientation(np.asarray(up if up is not None else [0, 1, 0], np.float64),
                            np.asarray(forward if forward is not None else [0, 0, 1], np.float64),

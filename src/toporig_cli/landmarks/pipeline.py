@@ -9,6 +9,7 @@ faces/barycentrics index the given ``faces``.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -64,7 +65,23 @@ def _unit(v, name: str) -> np.ndarray:
 
 
 def _fail(msg: str, tried: list[str]) -> LandmarkError:
-    detail = "; ".join(tried[:24]) if tried else "nothing"
+    empty = [t for t in tried if t.endswith("no face")]
+    other = [t for t in tried if not t.endswith("no face")]
+    parts = []
+    if empty:
+        found = [re.match(r"forward (\S+) roll (\d+) at (\d+) px", t) for t in empty]
+        found = [m.groups() for m in found if m]
+        if found and len(found) == len(empty):
+            axes, rolls, sizes = (sorted({g[i] for g in found}, key=key)
+                                  for i, key in ((0, str), (1, int), (2, int)))
+            parts.append(f"no face in {len(empty)} views: forward {'/'.join(axes)}, rolled "
+                         f"{'/'.join(rolls)} deg, at {' and '.join(sizes)} px")
+        else:
+            parts.extend(empty[:6])
+    parts.extend(other[:6])
+    if len(other) > 6:
+        parts.append(f"{len(other) - 6} more")
+    detail = "; ".join(parts) if parts else "nothing"
     return LandmarkError(f"{msg} (tried: {detail}). Pass --up/--forward to give the head's "
                          "orientation, or --landmarks FILE with landmarks placed by hand")
 
