@@ -61,6 +61,7 @@ class BuildSettings:
     warp_strength: float = 1.0
     remesh_lo: int = 3000
     remesh_hi: int = 12000
+    open_remesh_prob: float = 0.9
     val_fraction: float = 0.1
     test_fraction: float = 0.1
     landmarks: bool = True
@@ -275,25 +276,46 @@ class IdentityBuilder:
             variant2 = var.make_variant(m, spec2)
             vid2 = variant2.vertex_ids
             src_v = person.neutral[vid2]
-            nv, nf = rm.remesh(src_v, variant2.faces, rspec)
-            deltas, corr = tr.transfer(src_v, variant2.faces,
-                                       person.deltas[LEARNED_IDX][:, vid2], self.groups[vid2],
-                                       nv, nf, LEARNED, src_side=self.side[vid2],
-                                       landmarks68=person.neutral[m.landmarks68])
-            tgt_group = self.groups[vid2][variant2.faces[corr.face, 0]]
+            open_amount = float(rng.uniform(0.3, 0.7)) if rng.random() < self.s.open_remesh_prob \
+                else 0.0
+            src_d = person.deltas[LEARNED_IDX][:, vid2]
+            if open_amount > 0:
+                # remesh with the mouth open so lips get their own vertices (as artists model
+                # them), then carry every vertex back to the neutral through its surface point:
+                # its targets are then known exactly (barycentric on the ICT triangles)
+                jaw = open_amount * person.deltas[ICT_NAMES.index("jawOpen")][vid2]
+                nv, nf, face, bary = tr.provenance_remesh(src_v, variant2.faces,
+                                                          self.groups[vid2],
+                                                          jaw.astype(np.float64), rspec)
+                deltas = tr.barycentric_truth(src_d, variant2.faces, face, bary)
+                mode, gauss_frac, incompatible = "exact", 0.0, 0
+                mask = np.ones(len(LEARNED), bool)
+            else:
+                # remesh the neutral as is (lips may fuse) and transfer as in App. A
+                nv, nf = rm.remesh(src_v, variant2.faces, rspec)
+                deltas, corr = tr.transfer(src_v, variant2.faces, src_d, self.groups[vid2],
+                                           nv, nf, LEARNED, src_side=self.side[vid2],
+                                           landmarks68=person.neutral[m.landmarks68])
+                face = corr.face
+                mode = "transfer"
+                gauss_frac = float((corr.gaussian > 0).mean())
+                incompatible = int((~corr.compatible).sum())
+                mask = self.mask2
+            tgt_group = self.groups[vid2][variant2.faces[face, 0]]
             eye2 = tgt_group == var.GROUP_ID["eyeballs"]
             place2 = idn.random_placement(rng)
-            learned = deltas * self.mask2[:, None, None]
+            learned = deltas * mask[:, None, None]
             v2, f2, d2, eye2 = weld_sample(place2.points(nv), nf, place2.vectors(learned), eye2)
             lm2 = detect_or_fallback(v2, f2, place2.up, place2.forward,
                                      place2.points(lm_ict_frame), self.s.landmarks)
-            arrays = _pack(v2, f2, d2, eye2, place2, self.mask2, lm2)
+            arrays = _pack(v2, f2, d2, eye2, place2, mask, lm2)
             records.append(self._write(
                 sid, identity, "transfer", arrays,
                 {"variant": spec2.describe(), "remesh": rspec.describe(),
+                 "remesh_jaw_open": open_amount, "targets": mode,
                  "placement": place2.describe(), "landmarks": lm2[3],
-                 "gaussian_fraction": float((corr.gaussian > 0).mean()),
-                 "incompatible": int((~corr.compatible).sum())}, time.perf_counter() - t0))
+                 "gaussian_fraction": gauss_frac, "incompatible": incompatible},
+                time.perf_counter() - t0))
         return records
 
     def _path(self, sid: str) -> Path:
@@ -432,8 +454,8 @@ def write_manifest(out: Path, settings: BuildSettings, model: ICTModel, records:
     splits: dict[str, list[int]] = {"train": [], "val": [], "test": []}
     for i in identities:
         splits[split_of(settings.seed, i, settings.val_fraction, settings.test_fraction)].append(i)
-    keep = ("id", "identity", "stream", "file", "num_vertices", "num_faces", "sha256", "bytes",
-            "seconds", "landmarks")
+    keep = ("id", "identity", "stream", "targets", "file", "num_vertices", "num_faces", "sha256",
+            "bytes", "seconds", "landmarks")
     samples = [{k: r[k] for k in keep if k in r} for r in records]
     by_stream = {s: sum(1 for r in records if r["stream"] == s) for s in ("ict", "transfer")}
     fallback = [r["id"] for r in records if r.get("landmarks") != "detector"]

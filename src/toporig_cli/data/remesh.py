@@ -69,13 +69,7 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, spec: RemeshSpec) -> tuple[n
     v = np.ascontiguousarray(vertices, np.float64)
     f = np.ascontiguousarray(faces, np.int32)
     ms = pm.MeshSet()
-    kwargs = {}
-    if spec.op == "mixed":
-        rng = np.random.default_rng(spec.params.get("seed", 0))
-        center = v[rng.integers(len(v))]
-        d = np.linalg.norm(v - center, axis=1)
-        kwargs["v_scalar_array"] = 1.0 + 4.0 * d / max(float(d.max()), 1e-9)
-    ms.add_mesh(pm.Mesh(vertex_matrix=v, face_matrix=f, **kwargs))
+    ms.add_mesh(pm.Mesh(vertex_matrix=v, face_matrix=f))
     area = _surface_area(v, faces)
     target = max(int(spec.target_vertices), 200)
     try:
@@ -106,9 +100,29 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, spec: RemeshSpec) -> tuple[n
                 log.info("subdivision skipped: %s", exc)
                 spec.params["subdiv_skipped"] = True
         elif spec.op == "mixed":
+            # coarse everywhere, then one midpoint subdivision inside a random ball: mixed
+            # density. (Quality-weighted decimation is avoided: it leaves pymeshlab state behind
+            # that corrupts later decimations in the same process.)
+            rng = np.random.default_rng(spec.params.get("seed", 0))
+            center = v[rng.integers(len(v))]
+            radius = float(rng.uniform(0.25, 0.5)) * float(np.ptp(v, axis=0).max())
             ms.meshing_decimation_quadric_edge_collapse(
-                targetfacenum=2 * target, qualityweight=True, preservenormal=True,
+                targetfacenum=max(int(1.2 * target), 200), preservenormal=True,
                 planarquadric=True)
+            _clean(ms)
+            ms.meshing_repair_non_manifold_edges()
+            ms.meshing_repair_non_manifold_vertices()
+            _clean(ms)
+            cx, cy, cz = (float(c) for c in center)
+            ms.compute_selection_by_condition_per_vertex(
+                condselect=f"((x-({cx}))^2+(y-({cy}))^2+(z-({cz}))^2) < {radius * radius}")
+            ms.compute_selection_transfer_vertex_to_face(inclusive=False)
+            try:
+                ms.meshing_surface_subdivision_midpoint(iterations=1, selected=True,
+                                                        threshold=pm.PureValue(0.0))
+            except pm.PyMeshLabException as exc:
+                log.info("mixed-density subdivision skipped: %s", exc)
+                spec.params["subdiv_skipped"] = True
         else:
             raise DataError(f"unknown remesh op {spec.op!r}")
         _clean(ms)
