@@ -1,0 +1,64 @@
+"""`toporig train`: rebuild the model from a data set made by `toporig data build`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from toporig_cli.cli.app import app
+from toporig_cli.cli.common import console, progress
+from toporig_cli.train.loop import TrainConfig, train
+from toporig_cli.train.report import plot_curves
+
+_DEFAULTS = TrainConfig(data=Path("."), out=Path("."))
+
+
+@app.command("train")
+def train_cli(
+    data: Annotated[Path, typer.Option("--data", help="Folder made by `toporig data build`.",
+                                       exists=True, file_okay=False)],
+    out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
+    stage: Annotated[int, typer.Option(help="1: mesh supervision (paper stage 1).", min=1, max=1)] = 1,
+    init: Annotated[Optional[Path], typer.Option(help="Start from these weights (.safetensors).",
+                                                 exists=True, dir_okay=False)] = None,
+    epochs: Annotated[int, typer.Option(help="Passes over the training meshes.", min=1)] = _DEFAULTS.epochs,
+    batch: Annotated[int, typer.Option(help="AU queries per optimizer step (fewer on big meshes, "
+                                              "see --vertex-budget).", min=1)] = _DEFAULTS.batch,
+    vertex_budget: Annotated[int, typer.Option(help="Vertices x AU queries per forward pass.")] = _DEFAULTS.vertex_budget,
+    width: Annotated[int, typer.Option(help="Hidden width of every MLP.", min=8)] = _DEFAULTS.width,
+    lr: Annotated[Optional[float], typer.Option(help="Peak learning rate (default 5e-4).")] = None,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = _DEFAULTS.device,
+    seed: Annotated[int, typer.Option()] = _DEFAULTS.seed,
+    max_minutes: Annotated[Optional[float], typer.Option(help="Stop after this much training time.")] = None,
+    streams: Annotated[str, typer.Option(help="Comma list of streams: ict,transfer (ablations).")] = "ict,transfer",
+    data_fraction: Annotated[float, typer.Option(help="Fraction of training identities (ablations).",
+                                                 min=0.01, max=1.0)] = 1.0,
+    no_landmarks: Annotated[bool, typer.Option("--no-landmarks", help="Ablation: zero landmark features.")] = False,
+    no_fourier: Annotated[bool, typer.Option("--no-fourier", help="Ablation: zero Fourier features.")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT's last checkpoint.")] = False,
+) -> None:
+    """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
+
+    Writes OUT/best.safetensors (+ .json: config, controls, validation MAE/Q95 in mm beside zero
+    displacement), OUT/last.safetensors, OUT/log.jsonl and OUT/curves.png. Checkpoints every few
+    minutes; --resume continues after a kill. Under `torchrun --nproc-per-node N` it trains with
+    DDP (gloo on CPU, NCCL on CUDA).
+
+    Example: toporig train --data data/ --out runs/r1 --epochs 20
+    """
+    cfg = TrainConfig(data=data, out=out, stage=stage, init=init, epochs=epochs, batch=batch,
+                      vertex_budget=vertex_budget, width=width, lr=lr, device=device, seed=seed,
+                      max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),
+                      data_fraction=data_fraction, landmarks=not no_landmarks,
+                      fourier=not no_fourier, resume=resume)
+    with progress() as bar:
+        task = bar.add_task("training", total=None, info="loading data")
+        state = train(cfg, on_progress=lambda done, total, info: bar.update(
+            task, completed=done, total=total, info=info))
+    plot_curves(out / "log.jsonl", out / "curves.png")
+    console.print(f"done: {state['step']} steps in {state['elapsed_s'] / 60:.1f} min; "
+                  f"best validation MAE {state['best_val_mae']} mm -> {out / 'best.safetensors'}")
+    console.print(json.dumps(state))

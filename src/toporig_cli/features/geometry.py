@@ -1,0 +1,67 @@
+"""Pure mesh geometry on welded triangle meshes: normals, edges, adjacency, normalization.
+
+Dimension letters: V vertices, F triangles, E undirected edges.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) area-weighted (unnormalized) face normals of (V, 3) vertices, (F, 3) faces."""
+    tri = vertices[faces]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) unit area-weighted vertex normals; isolated vertices get (0, 0, 0)."""
+    fn = face_normals(vertices, faces)
+    vn = np.zeros_like(vertices, dtype=np.float64)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """(E, 2) int64 undirected edges of (F, 3) triangles, each once, i < j."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0).astype(np.int64)
+
+
+def mean_adjacency(num_vertices: int, edges: np.ndarray) -> sp.csr_matrix:
+    """(V, V) row-normalized adjacency with self-loops: ``A @ x`` is the one-ring mean of x
+    over each vertex and its neighbours (paper Eq. 6 and 10)."""
+    rows = np.concatenate([edges[:, 0], edges[:, 1], np.arange(num_vertices)])
+    cols = np.concatenate([edges[:, 1], edges[:, 0], np.arange(num_vertices)])
+    a = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(num_vertices, num_vertices))
+    deg = np.asarray(a.sum(axis=1)).ravel()
+    return sp.diags(1.0 / deg) @ a
+
+
+def normalize_positions(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centre on the centroid and scale by the largest distance from it (paper §3.2).
+
+    Returns (V, 3) normalized positions, the (3,) centroid and the scale, so that
+    ``vertices = normalized * scale + centroid``.
+    """
+    centroid = vertices.mean(axis=0)
+    centered = vertices - centroid
+    scale = float(np.linalg.norm(centered, axis=1).max()) or 1.0
+    return centered / scale, centroid, scale
+
+
+def k_ring(faces: np.ndarray, num_vertices: int, seeds: np.ndarray, hops: int) -> np.ndarray:
+    """(V,) bool: vertices within ``hops`` mesh hops of the ``seeds`` vertex ids."""
+    edges = unique_edges(faces)
+    a = sp.csr_matrix((np.ones(2 * len(edges), bool),
+                       (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                      shape=(num_vertices, num_vertices))
+    mask = np.zeros(num_vertices, bool)
+    mask[seeds] = True
+    for _ in range(hops):
+        mask = mask | (a @ mask)
+    return mask

@@ -1,0 +1,129 @@
+"""The TopoRig conditional deformation network (paper §3.3, App. B).
+
+Dimension letters: V vertices, B AU queries of one mesh, C = 58 input channels, H hidden width.
+All B queries share the AU-independent work: the vertex encoder, the global encoder, the
+adjacency and the first conditional layer's surface term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from toporig_cli.controls import NUM_CONTROLS
+from toporig_cli.features.landmark_features import FEATURE_DIM
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Widths are configurable; depths, dropout and feature size follow the paper."""
+
+    in_dim: int = FEATURE_DIM
+    num_controls: int = NUM_CONTROLS
+    width: int = 128
+    global_width: int = 128
+    cond_width: int = 128
+    global_layers: int = 2
+    cond_layers: int = 2
+    dropout: float = 0.3
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def mlp(in_dim: int, out_dim: int, hidden: int, dropout: float) -> nn.Sequential:
+    """Linear -> LayerNorm -> SiLU -> Dropout -> Linear."""
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.LayerNorm(hidden), nn.SiLU(),
+                         nn.Dropout(dropout), nn.Linear(hidden, out_dim))
+
+
+def neighbour_mean(adjacency: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """One-ring mean with self-loops. adjacency: sparse (V, V) row-normalized; x: (..., V, H)."""
+    if x.dim() == 2:
+        return torch.sparse.mm(adjacency, x)
+    b, v, h = x.shape
+    flat = x.permute(1, 0, 2).reshape(v, b * h)
+    return torch.sparse.mm(adjacency, flat).reshape(v, b, h).permute(1, 0, 2)
+
+
+def aggregate_input(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """[h, m, m - h] along the channel axis."""
+    return torch.cat([x, m, m - x], dim=-1)
+
+
+class GlobalEncoder(nn.Module):
+    """E_g,in -> L_g mean-aggregation layers (residual + LayerNorm) -> E_g,out -> mean pool."""
+
+    def __init__(self, cfg: NetworkConfig) -> None:
+        super().__init__()
+        h = cfg.global_width
+        self.inp = mlp(cfg.in_dim, h, h, cfg.dropout)
+        self.layers = nn.ModuleList(mlp(3 * h, h, h, cfg.dropout) for _ in range(cfg.global_layers))
+        self.norms = nn.ModuleList(nn.LayerNorm(h) for _ in range(cfg.global_layers))
+        self.out = mlp(h, h, h, cfg.dropout)
+
+    def forward(self, z: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+        """z: (V, C) -> g: (H_g,)."""
+        h = self.inp(z)
+        for layer, norm in zip(self.layers, self.norms):
+            h = norm(h + layer(aggregate_input(h, neighbour_mean(adjacency, h))))
+        return self.out(h).mean(dim=0)
+
+
+class ConditionalLayer(nn.Module):
+    """s = E_surf([x, m, m - x]); x' = LayerNorm(x + E_cond([s, c]))."""
+
+    def __init__(self, cfg: NetworkConfig) -> None:
+        super().__init__()
+        h = cfg.width
+        self.surf = mlp(3 * h, h, h, cfg.dropout)
+        self.cond = mlp(h + cfg.cond_width, h, h, cfg.dropout)
+        self.norm = nn.LayerNorm(h)
+
+    def surface(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+        return self.surf(aggregate_input(x, neighbour_mean(adjacency, x)))
+
+    def forward(self, x: torch.Tensor, s: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """x, s: (B, V, H) or (V, H) broadcast; c: (B, H_c) -> (B, V, H)."""
+        b, v = c.shape[0], s.shape[-2]
+        s = s.expand(b, v, s.shape[-1])
+        cc = c[:, None, :].expand(b, v, c.shape[-1])
+        return self.norm(x + self.cond(torch.cat([s, cc], dim=-1)))
+
+
+class TopoRigNet(nn.Module):
+    """f(V, N, L, T, c_AU) = displacement per vertex, in normalized mesh units."""
+
+    def __init__(self, cfg: NetworkConfig = NetworkConfig()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.vertex_encoder = mlp(cfg.in_dim, cfg.width, cfg.width, cfg.dropout)
+        self.global_encoder = GlobalEncoder(cfg)
+        self.control = mlp(cfg.num_controls + cfg.global_width, cfg.cond_width, cfg.cond_width,
+                           cfg.dropout)
+        self.layers = nn.ModuleList(ConditionalLayer(cfg) for _ in range(cfg.cond_layers))
+        self.displacement = mlp(cfg.width + cfg.cond_width, 3, cfg.width, cfg.dropout)
+        nn.init.zeros_(self.displacement[-1].weight)
+        nn.init.zeros_(self.displacement[-1].bias)
+
+    def encode(self, z: torch.Tensor, adjacency: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The AU-independent part: x0 (V, H), first surface term s0 (V, H), g (H_g,)."""
+        x0 = self.vertex_encoder(z)
+        s0 = self.layers[0].surface(x0, adjacency)
+        return x0, s0, self.global_encoder(z, adjacency)
+
+    def decode(self, encoded: tuple[torch.Tensor, ...], adjacency: torch.Tensor,
+               c_au: torch.Tensor) -> torch.Tensor:
+        """c_au: (B, num_controls) control vectors -> (B, V, 3) displacements."""
+        x0, s0, g = encoded
+        c = self.control(torch.cat([c_au, g[None].expand(len(c_au), -1)], dim=-1))
+        x = self.layers[0](x0[None], s0, c)
+        for layer in self.layers[1:]:
+            x = layer(x, layer.surface(x, adjacency), c)
+        cc = c[:, None, :].expand(-1, x.shape[1], -1)
+        return self.displacement(torch.cat([x, cc], dim=-1))
+
+    def forward(self, z: torch.Tensor, adjacency: torch.Tensor, c_au: torch.Tensor) -> torch.Tensor:
+        return self.decode(self.encode(z, adjacency), adjacency, c_au)

@@ -1,0 +1,263 @@
+"""Stage-1 training (App. B): mesh supervision from both streams, AdamW, clip 1, cosine LR.
+
+Runs single-process or under ``torchrun`` (DDP; gloo on CPU, NCCL on CUDA) with nothing more
+for the user to do. Checkpoints (safetensors, no pickle) every few minutes; ``resume`` picks up
+from the last one after a kill.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file, save_file
+
+from toporig_cli.controls import NUM_CONTROLS
+from toporig_cli.core.files import atomic_path, atomic_write_text
+from toporig_cli.errors import DataError
+from toporig_cli.eval.metrics import PairError, pair_error, summarize
+from toporig_cli.features.landmark_features import drop_landmarks
+from toporig_cli.model.checkpoint import load_weights, save_weights
+from toporig_cli.model.network import NetworkConfig, TopoRigNet
+from toporig_cli.train.losses import mesh_loss
+from toporig_cli.train.samples import TrainingMesh, load_training_mesh
+
+
+@dataclass
+class TrainConfig:
+    """Every knob of ``toporig train``; the CLI's defaults come from here."""
+
+    data: Path
+    out: Path
+    stage: int = 1
+    init: Path | None = None
+    epochs: int = 20
+    batch: int = 16  # AU queries per optimizer step (the paper's global batch)
+    vertex_budget: int = 48_000  # vertex x AU queries per forward pass, bounds CPU memory/time
+    lr: float | None = None  # 5e-4 in stage 1, 1e-4 in stage 2
+    lr_min: float = 1e-6
+    clip: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    width: int = 128
+    val_meshes: int = 12
+    checkpoint_minutes: float = 3.0
+    max_minutes: float | None = None
+    streams: tuple[str, ...] = ("ict", "transfer")
+    data_fraction: float = 1.0
+    landmarks: bool = True
+    fourier: bool = True
+    resume: bool = False
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def learning_rate(self) -> float:
+        return self.lr if self.lr is not None else (5e-4 if self.stage == 1 else 1e-4)
+
+
+def read_manifest(data: Path) -> dict:
+    path = Path(data) / "manifest.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: no manifest; build data with `toporig data build`") from None
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: corrupt manifest ({exc})") from None
+
+
+def load_split(cfg: TrainConfig, manifest: dict, split: str, limit: int | None = None,
+               rng: np.random.Generator | None = None) -> list[TrainingMesh]:
+    """Training meshes of one split, filtered by stream and (for train) by data fraction."""
+    ids = set(manifest["splits"][split])
+    entries = [s for s in manifest["samples"] if s["identity"] in ids and s["stream"] in cfg.streams]
+    if split == "train" and cfg.data_fraction < 1.0:
+        keep = sorted(ids)[: max(1, int(round(len(ids) * cfg.data_fraction)))]
+        entries = [s for s in entries if s["identity"] in set(keep)]
+    if limit is not None and len(entries) > limit:
+        order = (rng or np.random.default_rng(0)).permutation(len(entries))[:limit]
+        entries = [entries[i] for i in sorted(order)]
+    return [load_training_mesh(Path(cfg.data) / s["file"], manifest["controls"], s["stream"],
+                               s["identity"], s["id"], cfg.landmarks) for s in entries]
+
+
+def one_hot(controls: np.ndarray, device: str) -> torch.Tensor:
+    return torch.eye(NUM_CONTROLS, device=device)[torch.from_numpy(controls).to(device)]
+
+
+def mesh_step_loss(net: torch.nn.Module, mesh: TrainingMesh, rows: np.ndarray,
+                   rng: np.random.Generator, cfg: TrainConfig) -> tuple[torch.Tensor, dict]:
+    """L_mesh of one mesh for the target rows ``rows``, with landmark dropout."""
+    lmk = mesh.inputs.landmarks
+    lmk = drop_landmarks(lmk, rng) if lmk is not None else None
+    z = mesh.features(lmk, cfg.fourier).to(cfg.device)
+    adj = mesh.inputs.adjacency.to(cfg.device)
+    pred = net(z, adj, one_hot(mesh.controls[rows], cfg.device))
+    target = torch.from_numpy(mesh.targets[rows].astype(np.float32)).to(cfg.device)
+    neutral = torch.from_numpy(mesh.inputs.normalized.astype(np.float32)).to(cfg.device)
+    loss = mesh_loss(pred, target, neutral, torch.from_numpy(mesh.inputs.edges).to(cfg.device),
+                     torch.from_numpy(mesh.faces).to(cfg.device),
+                     torch.from_numpy(mesh.landmark_vertices).to(cfg.device))
+    return loss.total, loss.items()
+
+
+@torch.no_grad()
+def predict_rows(net: TopoRigNet, mesh: TrainingMesh, rows: np.ndarray, cfg: TrainConfig) -> np.ndarray:
+    """(len(rows), V, 3) normalized predictions, AU-chunked to stay within the vertex budget."""
+    z = mesh.features(mesh.inputs.landmarks, cfg.fourier).to(cfg.device)
+    adj = mesh.inputs.adjacency.to(cfg.device)
+    encoded = net.encode(z, adj)
+    chunk = max(1, cfg.vertex_budget // mesh.num_vertices)
+    out = [net.decode(encoded, adj, one_hot(mesh.controls[rows[i:i + chunk]], cfg.device)).cpu().numpy()
+           for i in range(0, len(rows), chunk)]
+    return np.concatenate(out)
+
+
+def validate(net: TopoRigNet, meshes: list[TrainingMesh], cfg: TrainConfig) -> dict:
+    """MAE / Q95 in mm (240 mm heads, > 0.01 mm mask) per stream, with zero displacement beside."""
+    net.eval()
+    by_stream: dict[str, dict[str, list[PairError]]] = {}
+    for mesh in meshes:
+        rows = np.flatnonzero(mesh.supervised)
+        pred = predict_rows(net, mesh, rows, cfg)
+        acc = by_stream.setdefault(mesh.stream, {"model": [], "zero": []})
+        for r, p in zip(rows, pred):
+            ref = mesh.targets[r].astype(np.float64)
+            acc["model"].append(pair_error(p, ref, mesh.mm))
+            acc["zero"].append(pair_error(np.zeros_like(ref), ref, mesh.mm))
+    net.train()
+    out = {s: {"model": summarize(v["model"]), "zero": summarize(v["zero"])} for s, v in by_stream.items()}
+    allm = [e for v in by_stream.values() for e in v["model"]]
+    out["all"] = {"model": summarize(allm),
+                  "zero": summarize([e for v in by_stream.values() for e in v["zero"]])}
+    return out
+
+
+def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
+    return lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
+
+
+def _dist_info() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return (int(os.environ.get("RANK", "0")), world)
+
+
+def _agree(flag: bool, world: int) -> bool:
+    """True on every rank as soon as one rank says so (keeps DDP ranks stepping together)."""
+    if world == 1:
+        return flag
+    t = torch.tensor([float(flag)])
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return bool(t.item())
+
+
+def _save_state(out: Path, net: TopoRigNet, opt: torch.optim.Optimizer, state: dict, meta: dict) -> None:
+    save_weights(out / "last.safetensors", net, meta)
+    tensors = {}
+    for i, (pid, st) in enumerate(opt.state_dict()["state"].items()):
+        for k, v in st.items():
+            tensors[f"{pid}.{k}"] = v.detach().cpu().reshape(-1) if v.dim() == 0 else v.detach().cpu()
+    with atomic_path(out / "optimizer.safetensors") as tmp:
+        save_file(tensors, str(tmp))
+    atomic_write_text(out / "state.json", json.dumps(state, indent=2))
+
+
+def _load_state(out: Path, net: TopoRigNet, opt: torch.optim.Optimizer) -> dict:
+    loaded, _ = load_weights(out / "last.safetensors")
+    net.load_state_dict(loaded.state_dict())
+    tensors = load_file(str(out / "optimizer.safetensors"))
+    sd = opt.state_dict()
+    for key, v in tensors.items():
+        pid, name = key.split(".", 1)
+        sd["state"].setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v
+    opt.load_state_dict(sd)
+    return json.loads((out / "state.json").read_text())
+
+
+def train(cfg: TrainConfig, on_progress=None) -> dict:
+    """Train and return the final summary. ``on_progress(done, total, info)`` drives a bar."""
+    rank, world = _dist_info()
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed + 1000 * rank)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = read_manifest(cfg.data)
+    train_set = load_split(cfg, manifest, "train")
+    val_set = load_split(cfg, manifest, "val", limit=cfg.val_meshes) if rank == 0 else []
+    if not train_set:
+        raise DataError(f"{cfg.data}: no training samples for streams {cfg.streams}")
+
+    net_cfg = NetworkConfig(width=cfg.width, global_width=cfg.width, cond_width=cfg.width)
+    net = TopoRigNet(net_cfg).to(cfg.device)
+    if cfg.init:
+        init_net, _ = load_weights(cfg.init, cfg.device)
+        net.load_state_dict(init_net.state_dict())
+    model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.learning_rate, weight_decay=0.0)
+
+    queries = [max(1, min(cfg.batch, cfg.vertex_budget // m.num_vertices)) for m in train_set]
+    steps_per_epoch = max(1, len(train_set) // world)  # an epoch visits each mesh once
+    total = steps_per_epoch * cfg.epochs
+    state = {"step": 0, "best_val_mae": None, "epoch": 0, "elapsed_s": 0.0}
+    if cfg.resume and (out / "state.json").exists():
+        state = _load_state(out, net, opt)
+        rng = np.random.default_rng(cfg.seed + 1000 * rank + state["step"])
+    meta = {"train_config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+            "controls": manifest["controls"], "data": {"manifest_hash": manifest.get("hashes"),
+                                                        "settings": manifest.get("settings")}}
+    log = open(out / "log.jsonl", "a") if rank == 0 else None
+    start, last_ckpt = time.time() - state["elapsed_s"], time.time()
+    net.train()
+    while state["step"] < total:
+        step = state["step"]
+        for g in opt.param_groups:
+            g["lr"] = cosine_lr(step, total, cfg.learning_rate, cfg.lr_min)
+        pick = int(rng.integers(len(train_set)))
+        mesh = train_set[pick]
+        supervised = np.flatnonzero(mesh.supervised)
+        rows = rng.choice(supervised, size=min(len(supervised), queries[pick]), replace=False)
+        loss, items = mesh_step_loss(model, mesh, rows, rng, cfg)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.clip))
+        opt.step()
+        state["step"] = step + 1
+        state["elapsed_s"] = time.time() - start
+        if log:
+            log.write(json.dumps({"step": step + 1, "lr": opt.param_groups[0]["lr"], "grad": gnorm,
+                                  "V": mesh.num_vertices, "B": len(rows), **items}) + "\n")
+        if on_progress:
+            on_progress(step + 1, total, f"loss {items['total']:.4f} vtx {items['vtx']:.4f}")
+        epoch_end = (step + 1) % steps_per_epoch == 0
+        timeout = _agree(cfg.max_minutes is not None and state["elapsed_s"] > 60 * cfg.max_minutes,
+                         world)
+        if rank == 0 and (epoch_end or timeout or state["step"] == total):
+            metrics = validate(net, val_set, cfg) if val_set else {}
+            state["epoch"] = state["step"] / steps_per_epoch
+            mae = metrics.get("all", {}).get("model", {}).get("mae_mm")
+            log.write(json.dumps({"step": step + 1, "epoch": state["epoch"], "val": metrics}) + "\n")
+            log.flush()
+            if mae is not None and (state["best_val_mae"] is None or mae < state["best_val_mae"]):
+                state["best_val_mae"] = mae
+                save_weights(out / "best.safetensors", net,
+                             {**meta, "val": metrics, "step": step + 1, "epoch": state["epoch"],
+                              "train_seconds": state["elapsed_s"]})
+        if rank == 0 and (time.time() - last_ckpt > 60 * cfg.checkpoint_minutes or timeout
+                          or state["step"] == total):
+            _save_state(out, net, opt, state, {**meta, "step": state["step"]})
+            last_ckpt = time.time()
+        if timeout:
+            break
+    if log:
+        log.close()
+    if world > 1:
+        dist.barrier()
+    return state

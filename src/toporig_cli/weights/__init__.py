@@ -1,0 +1,1 @@
+"""Shipped model weights (safetensors + JSON sidecar)."""
