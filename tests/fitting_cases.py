@@ -52,6 +52,35 @@ def reference_deltas(src_v: np.ndarray, src_f: np.ndarray, deltas: np.ndarray,
     return np.einsum("kqjc,qj->kqc", deltas[:, src_f[fid], :], bary)
 
 
+def reference_deltas_normal(src_v: np.ndarray, src_f: np.ndarray, deltas: np.ndarray,
+                            query: np.ndarray, query_normals: np.ndarray, k: int = 24
+                            ) -> np.ndarray:
+    """Like ``reference_deltas`` but the closest point is taken among the k triangles nearest
+    (by centroid) whose normal agrees with the query's (dot > 0), so a vertex on one lip never
+    reads the other lip where they touch; falls back to plain closest point. (K, Q, 3)."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    tris = src_v[src_f]
+    fn = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+    _, cand = cKDTree(tris.mean(1)).query(query, k=k)
+    q = np.repeat(query, k, axis=0)
+    cp = trimesh.triangles.closest_point(tris[cand.ravel()], q)
+    d = np.linalg.norm(cp - q, axis=1).reshape(-1, k)
+    ok = np.einsum("qkc,qc->qk", fn[cand], query_normals) > 0
+    d = np.where(ok, d, np.inf)
+    best = np.argmin(d, axis=1)
+    fid = cand[np.arange(len(query)), best]
+    closest = cp.reshape(-1, k, 3)[np.arange(len(query)), best]
+    bary = trimesh.triangles.points_to_barycentric(tris[fid], closest)
+    out = np.einsum("kqjc,qj->kqc", deltas[:, src_f[fid], :], bary)
+    plain = ~np.isfinite(d[np.arange(len(query)), best])
+    if plain.any():
+        out[:, plain] = reference_deltas(src_v, src_f, deltas, query[plain])
+    return out
+
+
 def random_similarity(rng: np.random.Generator):
     from scipy.spatial.transform import Rotation
 

@@ -128,14 +128,39 @@ def test_fit_and_transfer_known_case_68(ict, known_case) -> None:
     assert np.median(err) < 2.0
 
 
-def test_fit_and_transfer_detected_landmarks(ict, known_case) -> None:
+def test_transfer_cli_end_to_end(ict_dir, known_case, tmp_path) -> None:
+    """`toporig transfer` on the known case (detected landmarks): a valid GLB whose 45 ARKit
+    morph targets match the known answer."""
     pytest.importorskip("mediapipe")
-    from toporig_cli.landmarks import detect_landmarks
+    import trimesh
+    from scipy.spatial import cKDTree
+    from typer.testing import CliRunner
+
+    import readback
+    from toporig_cli.cli.app import app
 
     c = known_case
-    tv = c["sim"].apply(c["rv"])
-    lms = detect_landmarks(tv, c["rf"])
-    _check(F.fit_and_transfer(tv, c["rf"], lms, ict), c)
+    head = tmp_path / "head.obj"
+    trimesh.Trimesh(c["sim"].apply(c["rv"]), c["rf"], process=False).export(head)
+    out = tmp_path / "rigged.glb"
+    result = CliRunner().invoke(app, ["transfer", str(head), "-o", str(out), "--ict",
+                                      str(ict_dir)])
+    assert result.exit_code == 0, result.output
+    g = readback.load(out)
+    prim = readback.primitive(g, 0, 0)
+    names = g.meshes[0].extras["targetNames"]
+    assert names == [controls.BY_NAME[n].arkit for n in controls.LEARNED]
+    _, order = cKDTree(c["sim"].apply(c["rv"])).query(prim["POSITION"])
+    deltas = np.stack([t["POSITION"] for t in prim["targets"]])  # world = target frame
+    pred = c["sim"].inverse().apply_vectors(deltas.astype(np.float64))
+    s = score(pred, c["ref"][:, order], c["to_mm"])
+    mae, zero = np.nanmean(s["mae"]), np.nanmean(s["zero_mae"])
+    print(f"CLI transfer MAE {mae:.3f} mm (Q95 {np.nanmean(s['q95']):.3f}), zero {zero:.3f}")
+    assert mae < TRANSFER_MAE_BOUND_MM and mae < TRANSFER_VS_ZERO * zero
+    # refuses to overwrite without --force
+    again = CliRunner().invoke(app, ["transfer", str(head), "-o", str(out), "--ict",
+                                     str(ict_dir)])
+    assert again.exit_code != 0
 
 
 def test_fit_and_transfer_rejects_bad_input(ict) -> None:

@@ -66,6 +66,9 @@ MULTIPIE_SEAMS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
 }
 SEAM_RADIUS = {"lips": 2.2, "eye_a": 1.6, "eye_b": 1.6}
 """How far (ICT cm) from a seam curve points get a side label."""
+SEAM_DEAD_ZONE = {"lips": 0.3, "eye_a": 0.1, "eye_b": 0.1}
+"""Points closer than this (ICT cm, along up) to the seam stay unlabelled: there the side is
+decided by normals alone (the lips' contact surfaces lie on both sides of the landmark seam)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,7 +192,8 @@ def _densify(poly: np.ndarray, steps: int = 6) -> np.ndarray:
 
 def seam_labels(points: np.ndarray, landmarks: np.ndarray, up: np.ndarray,
                 seams: dict[str, tuple[Sequence[int], Sequence[int]]],
-                radius: dict[str, float] | float, dead_zone: float = 0.0) -> np.ndarray:
+                radius: dict[str, float] | float,
+                dead_zone: dict[str, float] | float = 0.0) -> np.ndarray:
     """Side labels (P,) int64 of ``points`` (P, 3) around each seam: 2*s+1 above, 2*s+2 below
     seam s (its curve runs through the midpoints of paired upper/lower ``landmarks`` (L, 3)),
     0 when farther than ``radius`` from every seam or within ``dead_zone`` of it along ``up``.
@@ -207,7 +211,8 @@ def seam_labels(points: np.ndarray, landmarks: np.ndarray, up: np.ndarray,
         take = (dist < r) & (dist < best)
         best[take] = dist[take]
         lab = np.where(height > 0, 2 * s + 1, 2 * s + 2)
-        lab[np.abs(height) <= dead_zone] = 0
+        dz = dead_zone[name] if isinstance(dead_zone, dict) else dead_zone
+        lab[np.abs(height) <= dz] = 0
         labels[take] = lab[take]
     return labels
 
@@ -250,9 +255,9 @@ def compatible_query(query: np.ndarray, query_normals: np.ndarray, query_labels:
 class FitConfig:
     """Weights and schedule of ``fit_template`` (lengths in ICT centimetres)."""
 
-    stiffness: tuple[float, ...] = (200.0, 60.0, 20.0, 8.0, 3.0, 1.5, 1.0, 1.0)
+    stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0, 1.0)
     """Smoothing weight lam of each solve (one correspondence update per entry)."""
-    refine_from: int = 6
+    refine_from: int = 3
     """Solves from this index on use the dense refinement sampling."""
     samples: int = 120_000
     refine_samples: int = 250_000
@@ -321,18 +326,19 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
     btp = bmat.T @ lm_p * config.w_lm
 
     # Side labels are fixed: from template landmarks on the template, target ones on target.
-    tmpl_lab = seam_labels(template, template_landmarks, up, seams, SEAM_RADIUS)
+    tmpl_lab = seam_labels(template, template_landmarks, up, seams, SEAM_RADIUS,
+                           SEAM_DEAD_ZONE)
     samp = {}
     for key, count in (("coarse", config.samples), ("dense", config.refine_samples)):
         pts, nrm = sample_surface(target_vertices, target_faces, count, rng)
-        samp[key] = (pts, nrm, seam_labels(pts, target_landmarks, up, seams, SEAM_RADIUS), {})
-    rev_pick = rng.choice(len(samp["coarse"][0]), min(config.rev_samples,
-                                                       len(samp["coarse"][0])), replace=False)
+        lab = seam_labels(pts, target_landmarks, up, seams, SEAM_RADIUS, SEAM_DEAD_ZONE)
+        pick = rng.choice(len(pts), min(config.rev_samples, len(pts)), replace=False)
+        samp[key] = (pts, nrm, lab, {}, pick)
 
     v = template.copy()
     w_prop = config.w_prop
     for it, lam in enumerate(config.stiffness):
-        pts, nrm, lab, trees = samp["dense" if it >= config.refine_from else "coarse"]
+        pts, nrm, lab, trees, pick = samp["dense" if it >= config.refine_from else "coarse"]
         vn = vertex_normals(v, tri)
         # Forward: each template vertex -> nearest compatible target sample, point-to-plane.
         j, dist = compatible_query(v, vn, tmpl_lab, pts, nrm, lab, min_dot=config.min_dot,
@@ -348,7 +354,7 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
         diag = w.copy()
         rhs = w[:, None] * corr
         # Reverse: target samples -> nearest compatible template vertex, lower weight.
-        rp, rn, rl = pts[rev_pick % len(pts)], nrm[rev_pick % len(pts)], lab[rev_pick % len(pts)]
+        rp, rn, rl = pts[pick], nrm[pick], lab[pick]
         i, rdist = compatible_query(rp, rn, rl, v, vn, tmpl_lab, min_dot=config.min_dot)
         rok = i >= 0
         if rok.any():
@@ -376,9 +382,8 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
 
 
 def _solve(a: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
-    """Solve the SPD system a x = b for (R, 3) right-hand sides."""
-    lu = spla.splu(a, permc_spec="COLAMD")
-    return lu.solve(np.ascontiguousarray(b))
+    """Solve the SPD system a x = b for (R, 3) right-hand sides (sparse LU, COLAMD order)."""
+    return spla.splu(a, permc_spec="COLAMD").solve(np.ascontiguousarray(b))
 
 
 # --------------------------------------------------------------------------------------------
@@ -600,10 +605,10 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
     # from ICT's eyeballs, lip/lid sides never mix, eyelid controls are masked to their eye.
     up = np.array([0.0, 1.0, 0.0])
     fit_lm = template_anchors.evaluate(full)
-    src_lab = seam_labels(src, fit_lm, up, seams, SEAM_RADIUS)
+    src_lab = seam_labels(src, fit_lm, up, seams, SEAM_RADIUS, SEAM_DEAD_ZONE)
     src_lab[src_group == 1] = 0
     tgt_group = component_groups(tv, mesh_components(faces, len(tv)), src, src_group)
-    tgt_lab = seam_labels(tv, tlm, up, seams, SEAM_RADIUS)
+    tgt_lab = seam_labels(tv, tlm, up, seams, SEAM_RADIUS, SEAM_DEAD_ZONE)
     tgt_lab[tgt_group == 1] = 0
     out = transfer_deltas(tv, vertex_normals(tv, faces), tgt_lab, src, src_nrm, src_lab,
                           expr[:, src_ids], transfer_config, tgt_group, src_group)
@@ -671,3 +676,12 @@ def ict_landmark_anchors(ict: Any, cache: bool = True) -> TemplateAnchors:
             if os.path.exists(tmp):
                 os.unlink(tmp)
     return TemplateAnchors.from_faces(tris, face, bary)
+
+
+def rig_welded(welded: Any, landmarks: Any, ict: Any,
+               controls_: Sequence[str] = controls.LEARNED) -> tuple[list[np.ndarray],
+                                                                    TransferResult]:
+    """``fit_and_transfer`` on a ``WeldedMesh``; returns per-primitive (K, N_p, 3) float32
+    world-space morph deltas (``welded.scatter``) and the result."""
+    res = fit_and_transfer(welded.vertices, welded.faces, landmarks, ict, controls_)
+    return welded.scatter(res.deltas), res
