@@ -163,6 +163,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals of (..., V, 3) vertex batches; (..., V, 3), zero for
     vertices no face uses."""
     v = np.asarray(vertices, np.float64)
+    if len(faces) == 0:
+        return np.zeros_like(v)
     a, b, c = (np.take(v, faces[:, i], axis=-2) for i in range(3))
     fn = np.cross(b - a, c - a)  # (..., F, 3), length = 2 * area
     nv = v.shape[-2]
@@ -281,8 +283,12 @@ def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]
     local = local_deltas(asset, targets)
     nrm = normal_deltas(asset, targets, welded) if normals and k else [None] * len(local)
     if asset.format in ("gltf", "glb") and asset.meta.get("gltf_json") is not None:
-        doc, builder = _from_input(asset)
-        _add_targets_to_input(doc, builder, asset, local, nrm, list(names))
+        try:
+            doc, builder = _from_input(asset)
+            _add_targets_to_input(doc, builder, asset, local, nrm, list(names))
+        except (KeyError, TypeError, AttributeError, IndexError, ValueError) as exc:
+            raise ExportError(f"{asset.path}: cannot add targets to this glTF, it is malformed "
+                              f"({type(exc).__name__}: {exc}); see `toporig validate`") from None
     else:
         doc, builder = _new_document(asset, local, nrm, list(names))
     if extra_primitives:

@@ -102,6 +102,66 @@ def parse_json(raw: bytes, path: Path) -> dict[str, Any]:
     return doc
 
 
+def _is_index(x: Any, n: int) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and 0 <= x < n
+
+
+def check_structure(doc: dict, path: Path) -> None:
+    """Refuse the malformed JSON the writer would trip over (indices, transforms, names)."""
+    def bad(where: str, what: str) -> MeshFormatError:
+        return MeshFormatError(f"{path}: malformed glTF: {where} {what}")
+
+    for key in ("buffers", "bufferViews", "accessors", "meshes", "nodes", "materials",
+                "images", "textures", "samplers", "skins", "animations", "scenes"):
+        if not isinstance(doc.get(key, []), list) or not all(
+                isinstance(x, dict) for x in doc.get(key, [])):
+            raise bad(key, "is not a list of objects")
+    nb = len(doc.get("buffers", []))
+    for i, view in enumerate(doc.get("bufferViews", [])):
+        if not _is_index(view.get("buffer"), nb):
+            raise bad(f"bufferViews[{i}].buffer", "is not a valid buffer index")
+        for key in ("byteOffset", "byteLength", "byteStride"):
+            if key in view and not _is_index(view[key], 2**53):
+                raise bad(f"bufferViews[{i}].{key}", "is not a non-negative integer")
+    for i, node in enumerate(doc.get("nodes", [])):
+        for key, size in (("matrix", 16), ("translation", 3), ("rotation", 4), ("scale", 3)):
+            val = node.get(key)
+            if val is not None and not (isinstance(val, list) and len(val) == size and all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) for x in val)):
+                raise bad(f"nodes[{i}].{key}", f"is not {size} numbers")
+        if not isinstance(node.get("children", []), list):
+            raise bad(f"nodes[{i}].children", "is not a list")
+    for i, mesh in enumerate(doc.get("meshes", [])):
+        names = (mesh.get("extras") or {}).get("targetNames") if isinstance(
+            mesh.get("extras"), dict) else None
+        if names is not None and not (isinstance(names, list) and all(
+                isinstance(n, str) for n in names)):
+            raise bad(f"meshes[{i}].extras.targetNames", "is not a list of strings")
+        prims = mesh.get("primitives")
+        if not isinstance(prims, list) or not all(isinstance(p, dict) for p in prims):
+            raise bad(f"meshes[{i}].primitives", "is not a list of objects")
+        for j, prim in enumerate(prims):
+            if not isinstance(prim.get("targets", []), list):
+                raise bad(f"meshes[{i}].primitives[{j}].targets", "is not a list")
+    n_nodes, n_acc = len(doc.get("nodes", [])), len(doc.get("accessors", []))
+    for i, anim in enumerate(doc.get("animations", [])):
+        samplers, channels = anim.get("samplers"), anim.get("channels")
+        if not isinstance(samplers, list) or not isinstance(channels, list):
+            raise bad(f"animations[{i}]", "needs samplers and channels lists")
+        for j, smp in enumerate(samplers):
+            if not isinstance(smp, dict) or not all(_is_index(smp.get(k), n_acc)
+                                                    for k in ("input", "output")):
+                raise bad(f"animations[{i}].samplers[{j}]", "needs input/output accessors")
+        for j, ch in enumerate(channels):
+            tgt = ch.get("target") if isinstance(ch, dict) else None
+            if not isinstance(tgt, dict) or not _is_index(ch.get("sampler"), len(samplers)) or (
+                    "node" in tgt and not _is_index(tgt["node"], n_nodes)):
+                raise bad(f"animations[{i}].channels[{j}]", "has a bad sampler or target")
+    gen = doc["asset"].get("generator")
+    if gen is not None and not isinstance(gen, str):
+        raise bad("asset.generator", "is not a string")
+
+
 def decode_data_uri(uri: str, path: Path, what: str) -> tuple[bytes, str]:
     """``data:`` URI -> (bytes, mime type); MeshFormatError when it does not decode."""
     m = _DATA_URI.match(uri)
@@ -377,6 +437,7 @@ def parse_gltf(data: bytes, path: Path, max_bytes: int) -> Asset:
     else:
         raw = data
     doc = parse_json(raw, path)
+    check_structure(doc, path)
     try:
         buffers = load_buffers(doc, binary, path, max_bytes)
         images = load_images(doc, buffers, path, max_bytes)
@@ -425,12 +486,13 @@ def parse_gltf(data: bytes, path: Path, max_bytes: int) -> Asset:
                             arr = np.c_[arr, np.ones(len(arr))]
                         setattr(p, field_name, arr[:, :width] if width else arr)
                 prims.append(p)
-    except (KeyError, TypeError, AttributeError, IndexError) as exc:
+        materials = _materials(doc, images)
+    except (KeyError, TypeError, AttributeError, IndexError, ValueError, OverflowError) as exc:
         raise MeshFormatError(f"{path}: malformed glTF structure ({type(exc).__name__}: "
                               f"{exc})") from None
     document = _pygltf(doc, path)
     return Asset(path=path, format="glb" if binary is not None or path.suffix.lower() == ".glb"
-                 else "gltf", primitives=prims, materials=_materials(doc, images),
+                 else "gltf", primitives=prims, materials=materials,
                  document=document, meta={"gltf_json": doc, "gltf_buffers": buffers,
                                           "gltf_images": images})
 
