@@ -25,6 +25,7 @@ def build_cmd(
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
     transfer_per_identity: Annotated[int, typer.Option("--transfer-per-identity", min=0, help="Remeshed transferred samples per identity.")] = 1,
     time_limit: Annotated[float | None, typer.Option("--time-limit", min=0.0, help="Minutes after which no new identity starts (the manifest covers what finished).")] = None,
+    transfer_error_identities: Annotated[int, typer.Option("--transfer-error-identities", min=0, help="Identities for the transfer-error measurement written to DIR/transfer_error.md (0: skip).")] = 2,
     no_landmarks: Annotated[bool, typer.Option("--no-landmarks", help="Skip the detector; use the ICT template embedding for every sample.")] = False,
 ) -> None:
     """Build ICT-topology and remeshed-transferred samples with landmarks.
@@ -35,7 +36,8 @@ def build_cmd(
 
     settings = BuildSettings(identities=identities, seed=seed,
                              transfer_per_identity=transfer_per_identity,
-                             landmarks=not no_landmarks)
+                             landmarks=not no_landmarks,
+                             transfer_error_identities=transfer_error_identities)
     interactive = sys.stderr.isatty()
     if not interactive:
         logging.basicConfig(level=logging.WARNING, stream=sys.stderr,

@@ -65,6 +65,7 @@ class BuildSettings:
     val_fraction: float = 0.1
     test_fraction: float = 0.1
     landmarks: bool = True
+    transfer_error_identities: int = 2
 
     def key(self) -> str:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
@@ -441,6 +442,13 @@ def build_dataset(ict: str | os.PathLike | None, out: Path, settings: BuildSetti
                     pool.terminate()
                     break
     records.sort(key=lambda r: r["id"])
+    te = out / "transfer_error.json"
+    if settings.transfer_error_identities > 0 and not te.is_file():
+        if on_progress:
+            on_progress(done, len(ids), "measuring transfer error")
+        tr.write_transfer_report(model, out, LEARNED, dropped,
+                                 identities=settings.transfer_error_identities)
+    transfer_error_file = te if te.is_file() else transfer_error_file
     manifest = write_manifest(out, settings, model, records, failures, dropped,
                               time.perf_counter() - t_start, transfer_error_file)
     return manifest

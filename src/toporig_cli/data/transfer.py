@@ -461,3 +461,87 @@ def measure_transfer_error(model, names: tuple[str, ...], num_identities: int = 
         naive_relative=nerr_sum / np.maximum(truth_sum, 1e-12),
         truth_p95_mm=np.array([np.percentile(c, 95) if c.size else 0.0 for c in tcat]),
         cases=cases)
+
+
+def select_unreliable(stats: TransferErrorStats, count: int = 4) -> tuple[str, ...]:
+    """The ``count`` controls with the largest relative transfer error, in ICT order."""
+    worst = set(np.argsort(-stats.relative)[:count].tolist())
+    return tuple(n for i, n in enumerate(stats.names) if i in worst)
+
+
+def transfer_report(stats: TransferErrorStats, dropped: tuple[str, ...],
+                    settings: dict) -> tuple[str, dict]:
+    """Markdown table and JSON record of a transfer-error measurement."""
+    order = np.argsort(-stats.relative)
+    measured = select_unreliable(stats, len(dropped) or 4)
+    lines = [
+        "# Transfer error (known answer)", "",
+        "Each case: a sampled identity (skin, mouth socket, teeth, gums, eyes) is remeshed in a "
+        "mouth-open pose, so every new vertex has a known source point on the ICT triangles; "
+        "the vertices are carried back to the neutral and moved off the surface the way a real "
+        f"remesh or fit does (Laplacian smoothing x{settings.get('smooth_iters')}, smooth normal "
+        f"offset up to {settings.get('amplitude')} cm). The transfer (part-, normal- and "
+        "lip-side-consistent closest point, Gaussian off the surface, eyelid masks) is compared "
+        "with the ICT deltas at the known points. Errors in mm at a 240 mm head height, over "
+        "vertices where either moves more than 0.1 mm; relative = sum|err| / sum|truth|; "
+        "naive = plain closest-point transfer.", "",
+        f"Cases: {len(stats.cases)} ({settings.get('identities')} identities x ops "
+        f"{', '.join(settings.get('ops', []))}, ~{settings.get('target_vertices')} vertices).", "",
+        "| control | mean mm | p95 mm | max mm | relative | naive relative | truth p95 mm |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for k in order:
+        lines.append(f"| {stats.names[k]} | {stats.mean_mm[k]:.3f} | {stats.p95_mm[k]:.2f} | "
+                     f"{stats.max_mm[k]:.1f} | {stats.relative[k]:.3f} | "
+                     f"{stats.naive_relative[k]:.3f} | {stats.truth_p95_mm[k]:.1f} |")
+    rest = np.array([stats.relative[i] for i, n in enumerate(stats.names) if n not in dropped])
+    lines += ["", f"**Dropped from stream 2 (transferred targets):** {', '.join(dropped)}.", "",
+              f"Why: the highest relative errors of this measurement are {', '.join(measured)}; "
+              f"the dropped controls have relative error "
+              f"{min(stats.relative[stats.names.index(n)] for n in dropped):.2f}-"
+              f"{max(stats.relative[stats.names.index(n)] for n in dropped):.2f} against a median "
+              f"of {np.median(rest):.3f} for the others. The eyelids are thin sheets a few mm "
+              "apart across the eye opening, so a correspondence a little off the surface lands "
+              "on the wrong lid; the motion of these controls is concentrated exactly there. "
+              "They keep their supervision in stream 1 (ICT topology) and in the "
+              "exactly-carried stream-2 samples (`targets: exact`), and get image supervision "
+              "in stage 2.", ""]
+    record = {
+        "settings": settings, "dropped": list(dropped), "measured_worst": list(measured),
+        "controls": {n: {"mean_mm": float(stats.mean_mm[k]), "p95_mm": float(stats.p95_mm[k]),
+                         "max_mm": float(stats.max_mm[k]), "relative": float(stats.relative[k]),
+                         "naive_relative": float(stats.naive_relative[k]),
+                         "truth_p95_mm": float(stats.truth_p95_mm[k])}
+                     for k, n in enumerate(stats.names)},
+        "cases": stats.cases,
+        "summary": {"mean_mm_all": float(stats.mean_mm.mean()),
+                    "relative_median": float(np.median(stats.relative)),
+                    "dropped": list(dropped), "measured_worst": list(measured)},
+    }
+    return "\n".join(lines), record
+
+
+def write_transfer_report(model, out_dir, names: tuple[str, ...], dropped: tuple[str, ...],
+                          identities: int = 2, seed: int = 12345,
+                          ops: tuple[str, ...] = ("isotropic", "decimate", "decimate_subdiv",
+                                                  "mixed"),
+                          target_vertices: int = 6000, amplitude: float = 0.05,
+                          smooth_iters: int = 2) -> dict:
+    """Measure and write ``transfer_error.md`` and ``transfer_error.json`` into ``out_dir``."""
+    import json
+    import os
+    from pathlib import Path
+
+    out_dir = Path(out_dir)
+    stats = measure_transfer_error(model, names, identities, seed, ops, target_vertices,
+                                   amplitude, smooth_iters)
+    settings = {"identities": identities, "seed": seed, "ops": list(ops),
+                "target_vertices": target_vertices, "amplitude": amplitude,
+                "smooth_iters": smooth_iters}
+    md, record = transfer_report(stats, dropped, settings)
+    for name, text in (("transfer_error.md", md), ("transfer_error.json",
+                                                   json.dumps(record, indent=1))):
+        tmp = out_dir / (name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out_dir / name)
+    return record
