@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from assets import make_glb, make_obj, make_ply
@@ -419,3 +420,67 @@ def test_cli_validate_good_file_passes(tmp_path, capsys, monkeypatch):
     code, out, err = _main(["validate", str(make_glb(tmp_path))], capsys, monkeypatch)
     assert code == 0, err
     assert "0 errors" in out and "toporig reads it: 3 primitives" in out
+
+
+# --- robustness: random damage never escapes as an untyped exception ---------------------
+
+def _json_paths(obj, prefix=()):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield prefix + (k,)
+            yield from _json_paths(v, prefix + (k,))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield prefix + (i,)
+            yield from _json_paths(v, prefix + (i,))
+
+
+def test_damaged_json_gives_typed_errors(tmp_path):
+    import random
+
+    from toporig_cli.errors import ToporigError
+    from toporig_cli.export.gltf import write_gltf
+
+    src = make_glb(tmp_path, "f.gltf", binary=False, existing_target=True, skin=True)
+    original = json.loads(src.read_text())
+    paths = [p for p in _json_paths(original) if p[0] != "buffers"]
+    values = [-1, 10**9, "x", None, [], {}, 1.5, True, [1, 2], {"a": 1}, 0]
+    rng = random.Random(0)
+    for _ in range(150):
+        doc = json.loads(json.dumps(original))
+        where = rng.choice(paths)
+        node = doc
+        for key in where[:-1]:
+            node = node[key]
+        node[where[-1]] = rng.choice(values)
+        src.write_text(json.dumps(doc))
+        try:
+            asset = load_asset(src)
+            write_gltf(asset, [np.ones((1, len(p.positions), 3)) for p in asset.primitives],
+                       ["t"], tmp_path / "o.glb")
+        except ToporigError:
+            pass
+
+
+@pytest.mark.parametrize("kind", ["glb", "obj", "ply"])
+def test_damaged_bytes_give_typed_errors(tmp_path, kind):
+    from toporig_cli.errors import ToporigError
+
+    src = {"glb": make_glb, "obj": make_obj, "ply": make_ply}[kind](tmp_path)
+    original = src.read_bytes()
+    rng = np.random.default_rng(0)
+    for it in range(60):
+        data = bytearray(original)
+        if it % 3 == 0:
+            for _ in range(int(rng.integers(1, 6))):
+                data[int(rng.integers(len(data)))] = int(rng.integers(256))
+        elif it % 3 == 1:
+            data = data[: int(rng.integers(len(data)))]
+        else:
+            at = int(rng.integers(len(data)))
+            data[at:at] = rng.integers(0, 256, int(rng.integers(1, 10))).astype(np.uint8).tobytes()
+        src.write_bytes(bytes(data))
+        try:
+            load_asset(src)
+        except ToporigError:
+            pass

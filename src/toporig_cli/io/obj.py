@@ -29,6 +29,7 @@ from toporig_cli.io import read_file_limited, resolve_inside
 
 log = logging.getLogger(__name__)
 
+_CORNER = re.compile(r"-?\d+(?:/(?:-?\d+)?(?:/-?\d+)?)?")
 _STATEMENT = re.compile(r"^[ \t]*([A-Za-z_]+)[ \t]*([^#\r\n]*)", re.M)
 
 
@@ -119,7 +120,7 @@ def _corners(rows: list[str], text: str, path: Path) -> tuple[np.ndarray, np.nda
         try:
             vals = np.array(joined.split(), dtype=np.int64)
         except ValueError:
-            bad = next(t for t in tokens[sel] if not re.fullmatch(r"-?\d+(/-?\d*)*", t))
+            bad = next((t for t in tokens[sel] if not _CORNER.fullmatch(t)), "?")
             raise MeshFormatError(f"{path}: bad face corner {bad!r} (expected integer "
                                   "indices)") from None
         if len(vals) != sel.sum() * (k + 1):

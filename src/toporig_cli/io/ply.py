@@ -139,6 +139,21 @@ def _read_binary(data: bytes, offset: int, el: _Element, order: str,
             for p in el.props}, offset
 
 
+def _cast(values: np.ndarray, dtype: str, path: Path, el: _Element, name: str) -> np.ndarray:
+    """Parsed ascii numbers -> the declared type; integers must be integral and in range."""
+    dt = np.dtype(dtype)
+    if dt.kind in "iu":
+        info = np.iinfo(dt)
+        if not (np.isfinite(values).all() and (values == np.round(values)).all()
+                and values.min(initial=0) >= info.min and values.max(initial=0) <= info.max):
+            raise MeshFormatError(f"{path}: element {el.name!r} property {name!r} holds values "
+                                  f"that are not {dt.name} integers")
+    elif dt == np.float32:
+        with np.errstate(over="ignore"):
+            return values.astype(dt)  # out-of-range floats become inf, caught by the checks
+    return values.astype(dt)
+
+
 def _read_ascii(lines: list[str], start: int, el: _Element,
                 path: Path) -> tuple[dict[str, np.ndarray | list[np.ndarray]], int]:
     rows = lines[start:start + el.count]
@@ -160,19 +175,22 @@ def _read_ascii(lines: list[str], start: int, el: _Element,
         if np.any(col >= counts):
             raise MeshFormatError(f"{path}: element {el.name!r} row too short for {p.name!r}")
         if p.count_dtype is None:
-            out[p.name] = flat[starts + col].astype(p.dtype)  # as declared, e.g. float32
+            out[p.name] = _cast(flat[starts + col], p.dtype, path, el, p.name)  # as declared
             col += 1
         else:
-            n = flat[starts + col].astype(np.int64)
+            n = _cast(flat[starts + col], p.count_dtype, path, el, p.name).astype(np.int64)
             col += 1
             if (col + n > counts).any():
                 raise MeshFormatError(f"{path}: element {el.name!r} list {p.name!r} is longer "
                                       "than its row")
             if (n == n[0]).all():
-                out[p.name] = flat[(starts + col)[:, None] + np.arange(n[0])].astype(p.dtype)
+                out[p.name] = _cast(flat[(starts + col)[:, None] + np.arange(n[0])], p.dtype,
+                                    path, el, p.name)
             else:  # mixed polygon sizes: one slice per row
-                out[p.name] = [flat[s + c:s + c + k].astype(p.dtype)
-                               for s, c, k in zip(starts, col, n)]
+                first = np.repeat(starts + col, n)
+                idx = first + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+                items = _cast(flat[idx], p.dtype, path, el, p.name)
+                out[p.name] = np.split(items, np.cumsum(n)[:-1])
             col += n
     return out, start + el.count
 
