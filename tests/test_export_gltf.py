@@ -354,3 +354,19 @@ def test_ict_export_speed(ict_dir, tmp_path):
     t0 = time.perf_counter()
     write_gltf(asset, w.scatter(d), [f"t{i}" for i in range(52)], tmp_path / "ict.glb", welded=w)
     assert time.perf_counter() - t0 < 10
+
+
+def test_dense_targets_on_request(tmp_path):
+    asset = load_asset(make_glb(tmp_path))
+    w = weld(asset)
+    d = np.zeros((2, len(w.vertices), 3))
+    d[0, 0] = 0.1
+    out = tmp_path / "dense.glb"
+    write_gltf(asset, w.scatter(d), NAMES, out, welded=w, sparse=False)
+    g = readback.load(out)
+    for mesh in g.meshes:
+        for prim in mesh.primitives:
+            for tgt in prim.targets:
+                acc = g.accessors[tgt["POSITION"]]
+                assert acc.sparse is None and acc.bufferView is not None
+    _assert_validates(out)

@@ -82,8 +82,9 @@ class ExtraPrimitive:
 class _Builder:
     """One growing binary buffer plus the bufferViews/accessors that point into it."""
 
-    def __init__(self, doc: dict) -> None:
+    def __init__(self, doc: dict, sparse: bool = True) -> None:
         self.doc = doc
+        self.sparse = sparse
         self.chunks: list[bytes] = []
         self.size = 0
         doc.setdefault("bufferViews", [])
@@ -133,7 +134,9 @@ class _Builder:
         hi = d.max(0) if n else np.zeros(3, np.float32)
         acc["min"], acc["max"] = [_num(x) for x in lo], [_num(x) for x in hi]
         isize = 2 if n <= 65536 else 4
-        if len(rows) == 0:
+        if not self.sparse:
+            acc["bufferView"] = self.view(d.astype("<f4").tobytes(), ARRAY_BUFFER)
+        elif len(rows) == 0:
             pass  # no bufferView and no sparse: the accessor is all zeros
         elif len(rows) * (12 + isize) < n * 12:
             itype = np.uint16 if isize == 2 else np.uint32
@@ -247,7 +250,7 @@ def normal_deltas(asset: Asset, targets: Sequence[np.ndarray],
 def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str],
                out_path: str | os.PathLike, *, binary: bool | None = None,
                extra_primitives: Sequence[ExtraPrimitive] = (), normals: bool = True,
-               welded: WeldedMesh | None = None) -> list[Path]:
+               welded: WeldedMesh | None = None, sparse: bool = True) -> list[Path]:
     """Write ``asset`` with K morph targets added; returns the files written.
 
     Args:
@@ -260,6 +263,8 @@ def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]
         extra_primitives: new pieces appended as one new mesh + node carrying the same targets.
         normals: also write NORMAL deltas for primitives that have normals.
         welded: the asset's welded view if already computed (for NORMAL deltas).
+        sparse: allow sparse / data-less target accessors (False: every target dense, for
+            importers without sparse support).
     """
     out = Path(out_path)
     if binary is None:
@@ -284,13 +289,13 @@ def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]
     nrm = normal_deltas(asset, targets, welded) if normals and k else [None] * len(local)
     if asset.format in ("gltf", "glb") and asset.meta.get("gltf_json") is not None:
         try:
-            doc, builder = _from_input(asset)
+            doc, builder = _from_input(asset, sparse)
             _add_targets_to_input(doc, builder, asset, local, nrm, list(names))
         except (KeyError, TypeError, AttributeError, IndexError, ValueError) as exc:
             raise ExportError(f"{asset.path}: cannot add targets to this glTF, it is malformed "
                               f"({type(exc).__name__}: {exc}); see `toporig validate`") from None
     else:
-        doc, builder = _new_document(asset, local, nrm, list(names))
+        doc, builder = _new_document(asset, local, nrm, list(names), sparse)
     if extra_primitives:
         _add_extras(doc, builder, extra_primitives, list(names))
     blob = builder.blob()
@@ -332,11 +337,11 @@ def _prune_empty(doc: dict) -> None:
             del doc[key]
 
 
-def _from_input(asset: Asset) -> tuple[dict, _Builder]:
+def _from_input(asset: Asset, sparse: bool = True) -> tuple[dict, _Builder]:
     """Copy the input JSON; merge all its buffers into one and embed every image."""
     doc = copy.deepcopy(asset.meta["gltf_json"])
     buffers: list[bytes] = asset.meta.get("gltf_buffers", [])
-    builder = _Builder(doc)
+    builder = _Builder(doc, sparse)
     base = []
     for i, data in enumerate(buffers):
         length = int(doc["buffers"][i].get("byteLength", len(data)))
@@ -473,13 +478,13 @@ def _primitive_json(builder: _Builder, positions: np.ndarray, triangles: np.ndar
 
 
 def _new_document(asset: Asset, local: list[np.ndarray], nrm: list[np.ndarray | None],
-                  names: list[str]) -> tuple[dict, _Builder]:
+                  names: list[str], sparse: bool = True) -> tuple[dict, _Builder]:
     """A fresh document for OBJ/PLY input: one node, one mesh, one primitive per input one."""
     doc: dict[str, Any] = {"asset": {"version": "2.0"}, "scene": 0,
                            "scenes": [{"nodes": [0]}],
                            "nodes": [{"name": asset.path.stem, "mesh": 0}],
                            "meshes": [{"name": asset.path.stem, "primitives": []}]}
-    builder = _Builder(doc)
+    builder = _Builder(doc, sparse)
     mat_ids: dict[tuple[int, bool], int] = {}
     k = len(names)
     for i, (p, d, nd) in enumerate(zip(asset.primitives, local, nrm)):
