@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from toporig_cli.controls import ICT_NAMES, LEARNED
+from toporig_cli.controls import LEARNED
 
 
 def synthetic_sample(rng: np.random.Generator, subdivisions: int = 3) -> dict[str, np.ndarray]:
@@ -32,6 +32,7 @@ def synthetic_sample(rng: np.random.Generator, subdivisions: int = 3) -> dict[st
 
 
 def write_synthetic_dataset(root: Path, identities: int = 4, seed: int = 0) -> Path:
+    """Identities split train / val / test as all-but-two / one / one."""
     rng = np.random.default_rng(seed)
     (root / "samples").mkdir(parents=True, exist_ok=True)
     samples = []
@@ -43,8 +44,7 @@ def write_synthetic_dataset(root: Path, identities: int = 4, seed: int = 0) -> P
                             "file": f"samples/{sid}.npz"})
     ids = list(range(identities))
     manifest = {"format": "toporig-data/1", "controls": list(LEARNED), "stream2_dropped": [],
-                "splits": {"train": ids[:-1], "val": ids[-1:], "test": ids[-1:]},
+                "splits": {"train": ids[:-2], "val": ids[-2:-1], "test": ids[-1:]},
                 "samples": samples, "settings": {"synthetic": True}, "hashes": {}}
     (root / "manifest.json").write_text(json.dumps(manifest))
-    assert len(ICT_NAMES) == 53
     return root

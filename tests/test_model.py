@@ -129,11 +129,12 @@ def test_mesh_loss_landmark_terms_and_adaptive_weight() -> None:
 
 
 def test_tiny_overfit_reduces_vertex_loss_tenfold(tmp_path: Path) -> None:
-    from toporig_cli.train.loop import TrainConfig, load_split, mesh_step_loss, read_manifest
+    from toporig_cli.data.dataset import DataDir
+    from toporig_cli.train.loop import TrainConfig, load_split, mesh_step_loss
 
-    data = write_synthetic_dataset(tmp_path / "data", identities=2)
+    data = write_synthetic_dataset(tmp_path / "data", identities=3)
     cfg = TrainConfig(data=data, out=tmp_path / "run")
-    mesh = load_split(cfg, read_manifest(data), "train")[0]
+    mesh = load_split(cfg, DataDir(data), "train")[0]
     torch.manual_seed(0)
     net = TopoRigNet(NetworkConfig(width=32, global_width=32, cond_width=32, dropout=0.0))
     opt = torch.optim.AdamW(net.parameters(), lr=5e-4, weight_decay=0.0)
@@ -159,7 +160,7 @@ def test_train_command_writes_weights_and_resumes(tmp_path: Path) -> None:
     from toporig_cli.cli.app import app
     from toporig_cli.model.checkpoint import load_weights
 
-    data = write_synthetic_dataset(tmp_path / "data", identities=3)
+    data = write_synthetic_dataset(tmp_path / "data", identities=4)
     run = tmp_path / "run"
     args = ["train", "--data", str(data), "--out", str(run), "--epochs", "2", "--width", "16"]
     result = CliRunner().invoke(app, args)

@@ -21,13 +21,14 @@ from safetensors.torch import load_file, save_file
 
 from toporig_cli.controls import NUM_CONTROLS
 from toporig_cli.core.files import atomic_path, atomic_write_text
+from toporig_cli.data.dataset import DataDir
 from toporig_cli.errors import DataError
 from toporig_cli.eval.metrics import PairError, pair_error, summarize
 from toporig_cli.features.landmark_features import drop_landmarks
 from toporig_cli.model.checkpoint import load_weights, save_weights
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
 from toporig_cli.train.losses import mesh_loss
-from toporig_cli.train.samples import TrainingMesh, load_training_mesh
+from toporig_cli.train.samples import TrainingMesh, training_mesh
 
 
 @dataclass
@@ -62,29 +63,18 @@ class TrainConfig:
         return self.lr if self.lr is not None else (5e-4 if self.stage == 1 else 1e-4)
 
 
-def read_manifest(data: Path) -> dict:
-    path = Path(data) / "manifest.json"
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: no manifest; build data with `toporig data build`") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: corrupt manifest ({exc})") from None
-
-
-def load_split(cfg: TrainConfig, manifest: dict, split: str, limit: int | None = None,
-               rng: np.random.Generator | None = None) -> list[TrainingMesh]:
-    """Training meshes of one split, filtered by stream and (for train) by data fraction."""
-    ids = set(manifest["splits"][split])
-    entries = [s for s in manifest["samples"] if s["identity"] in ids and s["stream"] in cfg.streams]
+def load_split(cfg: TrainConfig, data: DataDir, split: str,
+               limit: int | None = None) -> list[TrainingMesh]:
+    """Training meshes of one split, filtered by stream and (for train) by data fraction;
+    ``limit`` keeps an evenly spread subset (validation)."""
+    records = [r for r in data.records_for(split) if r["stream"] in cfg.streams]
     if split == "train" and cfg.data_fraction < 1.0:
-        keep = sorted(ids)[: max(1, int(round(len(ids) * cfg.data_fraction)))]
-        entries = [s for s in entries if s["identity"] in set(keep)]
-    if limit is not None and len(entries) > limit:
-        order = (rng or np.random.default_rng(0)).permutation(len(entries))[:limit]
-        entries = [entries[i] for i in sorted(order)]
-    return [load_training_mesh(Path(cfg.data) / s["file"], manifest["controls"], s["stream"],
-                               s["identity"], s["id"], cfg.landmarks) for s in entries]
+        ids = sorted({r["identity"] for r in records})
+        keep = set(ids[: max(1, int(round(len(ids) * cfg.data_fraction)))])
+        records = [r for r in records if r["identity"] in keep]
+    if limit is not None and len(records) > limit:
+        records = [records[i] for i in np.linspace(0, len(records) - 1, limit).astype(int)]
+    return [training_mesh(data.load(r), data.controls, cfg.landmarks) for r in records]
 
 
 def one_hot(controls: np.ndarray, device: str) -> torch.Tensor:
@@ -189,9 +179,10 @@ def train(cfg: TrainConfig, on_progress=None) -> dict:
     rng = np.random.default_rng(cfg.seed + 1000 * rank)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    manifest = read_manifest(cfg.data)
-    train_set = load_split(cfg, manifest, "train")
-    val_set = load_split(cfg, manifest, "val", limit=cfg.val_meshes) if rank == 0 else []
+    data = DataDir(cfg.data)
+    manifest = data.manifest
+    train_set = load_split(cfg, data, "train")
+    val_set = load_split(cfg, data, "val", limit=cfg.val_meshes) if rank == 0 else []
     if not train_set:
         raise DataError(f"{cfg.data}: no training samples for streams {cfg.streams}")
 

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 import torch
 
 from toporig_cli.controls import ICT_NAMES
-from toporig_cli.eval.metrics import mm_scale
+from toporig_cli.data.dataset import Sample
 from toporig_cli.features.landmark_features import FOURIER_BANDS, vertex_features
 from toporig_cli.features.geometry import vertex_normals
 from toporig_cli.model.inputs import MeshInputs, mesh_inputs
@@ -52,22 +50,19 @@ class TrainingMesh:
         return torch.from_numpy(z)
 
 
-def load_training_mesh(path: Path, control_names: list[str], stream: str, identity: int,
-                       name: str, use_landmarks: bool = True) -> TrainingMesh:
-    """Read one ``samples/*.npz`` (no pickle) and normalize it like inference does."""
-    with np.load(path, allow_pickle=False) as npz:
-        data = {k: npz[k] for k in npz.files}
-    vertices = data["vertices"].astype(np.float64)
-    faces = data["faces"].astype(np.int64)
-    landmarks = data["landmarks"].astype(np.float64) if use_landmarks else None
-    inputs = mesh_inputs(vertices, faces, landmarks, data["up"], data["forward"])
-    targets = inputs.to_normalized(data["deltas"].astype(np.float32)).astype(np.float16)
-    lface, lbary = data["landmark_face"], data["landmark_bary"]
-    found = lface >= 0
-    lvert = faces[lface[found], np.argmax(lbary[found], axis=1)]
+def training_mesh(sample: Sample, control_names: tuple[str, ...],
+                  use_landmarks: bool = True) -> TrainingMesh:
+    """Normalize one built sample exactly as inference normalizes a head."""
+    faces = sample.faces.astype(np.int64)
+    landmarks = sample.landmarks.astype(np.float64) if use_landmarks else None
+    inputs = mesh_inputs(sample.vertices.astype(np.float64), faces, landmarks, sample.up,
+                         sample.forward)
+    targets = inputs.to_normalized(sample.deltas.astype(np.float32)).astype(np.float16)
+    found = sample.landmark_face >= 0
+    lvert = faces[sample.landmark_face[found], np.argmax(sample.landmark_bary[found], axis=1)]
     return TrainingMesh(
         inputs=inputs, targets=targets,
         controls=np.array([ICT_NAMES.index(n) for n in control_names], np.int64),
-        supervised=data["control_mask"].astype(bool), faces=faces,
-        landmark_vertices=np.unique(lvert).astype(np.int64), stream=stream, identity=identity,
-        mm=mm_scale(float(data["head_height"])) * inputs.scale, name=name)
+        supervised=sample.control_mask, faces=faces,
+        landmark_vertices=np.unique(lvert).astype(np.int64), stream=sample.stream,
+        identity=sample.identity, mm=sample.mm_scale * inputs.scale, name=sample.id)
