@@ -182,6 +182,22 @@ def test_occluder_is_not_landed_on(small_head):
     assert np.median(errors_mm(lm.points, ref)) < AXIS_MEDIAN_MM
 
 
+def test_small_face_on_a_body(small_head):
+    """A head on a large box "torso", lying on its side: the face is too small for the whole-view
+    search, so the top-centre crops find it."""
+    import trimesh
+
+    v, f, ref = small_head
+    torso = trimesh.creation.box(extents=(60.0, 80.0, 30.0))
+    torso.apply_translation([0.0, -60.0, 0.0])
+    vv = np.r_[v, torso.vertices]
+    ff = np.r_[f, np.asarray(torso.faces) + len(v)]
+    rot = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    lm = detect_landmarks(vv @ rot.T, ff)
+    np.testing.assert_allclose(lm.up, rot @ UP, atol=0.05)
+    assert np.median(errors_mm(lm.points @ rot, ref)) < TILT_MEDIAN_MM
+
+
 def _sphere() -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 

@@ -10,8 +10,12 @@ canonical template (``detect.template_landmarks``), relative to the template's s
 confidence alone is not used: on a cartoon head a side view can out-score the front, but its
 lifted points do not fit a face.
 
+If no candidate fits well, a second pass renders at twice the size and also looks in top-centre
+crops (``SMALL_FACE_CROPS``), for busts and bodies whose face is small in the view.
+
 Refinement: the best candidate's fit rotation maps the template's +Y/+Z to the head's up/forward;
-we re-render at that frame and fit again (``REFINE_STEPS`` times), which also corrects tilts.
+we re-render at that frame, framed on the candidate's landmarks, and fit again
+(``REFINE_STEPS`` times), which also corrects tilts.
 """
 
 from __future__ import annotations
@@ -27,10 +31,19 @@ from toporig_cli.landmarks.render import RayTarget, frame_mesh, head_frame, rend
 SEARCH_SIZE = 256
 SYMMETRY_WEIGHT = 0.25
 REFINE_STEPS = 2
+SMALL_FACE_CROPS = ((0.25, 0.0, 0.75, 0.5), (0.375, 0.0, 0.625, 0.25))
+"""Top-centre windows (x0, y0, x1, y1 fractions) searched when no face fills the view: where a
+bust's or a body's head is once the frame is upright (MediaPipe's face detector sees a 128 px
+image, so a small face needs a crop, not more pixels)."""
+FOCUS_MARGIN = 1.6
+"""Refinement views are framed on the candidate's landmarks with this margin."""
 MIN_FIT_POINTS = 200
 """A detection must lift at least this many of the 468 face points to be scored."""
 GOOD_RESIDUAL = 0.15
-"""A candidate fitting the template this well ends the roll search for its forward axis."""
+"""A candidate fitting the template this well ends the roll search for its forward axis (and
+the search at larger sizes). ICT heads fit at ~0.10."""
+MAX_RESIDUAL = 0.3
+"""A final fit worse than this is not a face (a profile seen as a face fits at ~0.3)."""
 SNAP_DEG = 3.0
 """A refined frame this close to an axis-aligned one is snapped to it."""
 AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
@@ -148,73 +161,91 @@ def _snap(up: np.ndarray, fwd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
+def detect_cropped(detector: FaceDetector, rgb: np.ndarray,
+                   crop: tuple[float, float, float, float] | None = None) -> np.ndarray | None:
+    """Detect on ``rgb`` (H, W, 3), or on its sub-window ``crop`` = (x0, y0, x1, y1) as fractions
+    of the width/height; returns (478, 3) landmarks in full-image pixels, or None."""
+    if crop is None:
+        return detector.detect(rgb)
+    h, w = rgb.shape[:2]
+    x0, x1 = int(crop[0] * w), int(crop[2] * w)
+    y0, y1 = int(crop[1] * h), int(crop[3] * h)
+    lm = detector.detect(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
+    if lm is None:
+        return None
+    lm[:, 0] += x0
+    lm[:, 1] += y0
+    return lm
+
+
 def view_fit(target: RayTarget, detector: FaceDetector, up: np.ndarray, fwd: np.ndarray,
-             size: int = SEARCH_SIZE, roll: int = 0, **shading
-             ) -> tuple[FitScore | None, Lift | None]:
-    """Render the frontal view of frame (up, fwd), detect (image rolled by ``roll`` x 90 deg),
-    lift and score."""
-    cam = frame_mesh(target.vertices, up, fwd, width=size, height=size)
+             size: int = SEARCH_SIZE, roll: int = 0, focus: np.ndarray | None = None,
+             **shading) -> tuple[FitScore | None, Lift | None]:
+    """Render the frontal view of frame (up, fwd) (framed on ``focus`` (N, 3) points with
+    ``FOCUS_MARGIN`` when given), detect (image rolled by ``roll`` x 90 deg), lift and score."""
+    if focus is not None and len(focus) >= MIN_FIT_POINTS:
+        cam = frame_mesh(target.vertices, up, fwd, width=size, height=size,
+                         margin=FOCUS_MARGIN, focus=focus)
+    else:
+        cam = frame_mesh(target.vertices, up, fwd, width=size, height=size)
     res = render(None, None, cam, target=target, **shading)
     return _fit_image(target, detector, res.rgb, cam, roll)
 
 
-def _fit_image(target, detector, rgb, cam, roll):
-    lm = detector.detect(np.ascontiguousarray(np.rot90(rgb, roll)))
+def _fit_image(target, detector, rgb, cam, roll, crop=None):
+    lm = detect_cropped(detector, np.ascontiguousarray(np.rot90(rgb, roll)), crop)
     if lm is None:
         return None, None
     lift = lift_pixels(target, cam, _unroll(lm, roll, cam.width))
     return score_landmarks(lift.points), lift
 
 
-def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarray | None = None,
-                     forward: np.ndarray | None = None, size: int = SEARCH_SIZE,
-                     **shading) -> Orientation:
-    """Search the head's (up, forward); either may be fixed by the caller (the other is then
-    searched among the axes perpendicular to it). Candidates are rendered at ``size`` pixels,
-    then at twice that if no face was found. Returns ``fit=None`` if no candidate worked."""
-    tried: list[str] = []
-    best: tuple[float, np.ndarray, np.ndarray, FitScore] | None = None
+def _forward_candidates(up: np.ndarray | None, forward: np.ndarray | None) -> list[np.ndarray]:
     if forward is not None:
-        fwds = [np.asarray(forward, np.float64) / np.linalg.norm(forward)]
-    elif up is not None:
+        return [np.asarray(forward, np.float64) / np.linalg.norm(forward)]
+    if up is not None:
         u = np.asarray(up, np.float64) / np.linalg.norm(up)
         fwds = [a for a in AXES if abs(a @ u) < 0.5]
         if len(fwds) < 4:  # up not axis-aligned: sample forwards perpendicular to it
             e = head_frame(u, AXES[np.argmin(np.abs(AXES @ u))])
             fwds = [e[2], -e[2], e[0], -e[0]]
-    else:
-        fwds = list(AXES)
-    for size in (size, 2 * size):  # a small face (a bust, a body) may need more pixels
-        for f in fwds:
-            if up is not None:
-                ref_up = np.asarray(up, np.float64)
-                rolls = [0]
-            else:
-                ref_up = AXES[np.argmin(np.abs(AXES @ f))]
-                ref_up = ref_up - f * (ref_up @ f)
-                rolls = [0, 1, 2, 3]
-            frame = head_frame(ref_up, f)
-            cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
-            rgb = render(None, None, cam, target=target, **shading).rgb
-            for k in rolls:
-                fit, _ = _fit_image(target, detector, rgb, cam, k)
-                label = f"forward {_axis_name(f)} roll {90 * k} at {size} px"
-                if fit is None:
-                    tried.append(f"{label}: no face")
-                    continue
-                tried.append(f"{label}: fit residual {fit.residual:.3f}, asymmetry "
-                             f"{fit.symmetry:.3f}, {fit.count} points")
-                if np.isfinite(fit.score) and (best is None or fit.score < best[0]):
-                    best = (fit.score, frame[1], f, fit)
-                if fit.residual < GOOD_RESIDUAL:
-                    break  # the detector copes with roll; other rolls would find the same face
-        if best is not None:
-            break
-    if best is None:
-        return Orientation(np.asarray(up if up is not None else [0, 1, 0], np.float64),
-                           np.asarray(forward if forward is not None else [0, 0, 1], np.float64),
-                           None, tried)
-    _, cur_up, cur_fwd, fit = best
+        return fwds
+    return list(AXES)
+
+
+def _search_pass(target, detector, fwds, up, size, crops, tried, shading):
+    """Best (score, focus points (N, 3), fit) over the candidate views of one pass, or None."""
+    best = None
+    for f in fwds:
+        if up is not None:
+            ref_up = np.asarray(up, np.float64)
+            rolls = [0]
+        else:
+            ref_up = AXES[np.argmin(np.abs(AXES @ f))]
+            ref_up = ref_up - f * (ref_up @ f)
+            rolls = [0, 1, 2, 3]
+        frame = head_frame(ref_up, f)
+        cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
+        rgb = render(None, None, cam, target=target, **shading).rgb
+        for k, crop in ((k, c) for k in rolls for c in crops):
+            fit, lift = _fit_image(target, detector, rgb, cam, k, crop)
+            label = (f"forward {_axis_name(f)} roll {90 * k} at {size} px"
+                     + ("" if crop is None else " top crop"))
+            if fit is None:
+                tried.append(f"{label}: no face")
+                continue
+            tried.append(f"{label}: fit residual {fit.residual:.3f}, asymmetry "
+                         f"{fit.symmetry:.3f}, {fit.count} points")
+            if np.isfinite(fit.score) and (best is None or fit.score < best[0]):
+                best = (fit.score, lift.points[lift.valid], fit)
+            if fit.residual < GOOD_RESIDUAL:
+                break  # the detector copes with roll; other rolls would find the same face
+    return best
+
+
+def _refine(target, detector, best, up, forward, shading) -> FitScore:
+    """Re-render frontally at the fitted frame (framed on the landmarks) and re-fit."""
+    _, focus, fit = best
     for _ in range(REFINE_STEPS):
         new_up, new_fwd = _frame_from_fit(fit)
         if up is not None:
@@ -222,10 +253,36 @@ def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarra
         if forward is not None:
             new_fwd = np.asarray(forward, np.float64)
         frame = head_frame(new_up, new_fwd)
-        new_fit, _ = view_fit(target, detector, frame[1], frame[2], size=size, **shading)
+        new_fit, new_lift = view_fit(target, detector, frame[1], frame[2], size=SEARCH_SIZE,
+                                     focus=focus, **shading)
         if new_fit is None or not np.isfinite(new_fit.score):
             break
-        cur_up, cur_fwd, fit = frame[1], frame[2], new_fit
+        fit, focus = new_fit, new_lift.points[new_lift.valid]
+    return fit
+
+
+def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarray | None = None,
+                     forward: np.ndarray | None = None, size: int = SEARCH_SIZE,
+                     **shading) -> Orientation:
+    """Search the head's (up, forward); either may be fixed by the caller (the other is then
+    searched among the axes perpendicular to it). Candidates are rendered at ``size`` pixels;
+    unless the refined best fits well (``GOOD_RESIDUAL``), a second pass renders at twice that
+    and looks in top-centre crops too. Returns ``fit=None`` if no candidate worked."""
+    tried: list[str] = []
+    fwds = _forward_candidates(up, forward)
+    fit = None
+    for psize, crops in ((size, (None,)), (2 * size, (None,) + SMALL_FACE_CROPS)):
+        best = _search_pass(target, detector, fwds, up, psize, crops, tried, shading)
+        if best is not None:
+            refined = _refine(target, detector, best, up, forward, shading)
+            if fit is None or refined.score < fit.score:
+                fit = refined
+        if fit is not None and fit.residual < GOOD_RESIDUAL:
+            break
+    if fit is None:
+        return Orientation(np.asarray(up if up is not None else [0, 1, 0], np.float64),
+                           np.asarray(forward if forward is not None else [0, 0, 1], np.float64),
+                           None, tried)
     final_up, final_fwd = _frame_from_fit(fit)
     if up is not None:
         final_up = np.asarray(up, np.float64)

@@ -18,7 +18,8 @@ import numpy as np
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.detect import FaceDetector, shared_detector, template_landmarks
 from toporig_cli.landmarks.lift import Lift, combine_views, lift_pixels, side_eligibility
-from toporig_cli.landmarks.orient import find_orientation, score_landmarks
+from toporig_cli.landmarks.orient import (MAX_RESIDUAL, SMALL_FACE_CROPS, detect_cropped,
+                                          find_orientation, score_landmarks)
 from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh,
                                           head_frame, render)
 from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet
@@ -28,6 +29,12 @@ if TYPE_CHECKING:
     from toporig_cli.core.weld import WeldedMesh
 
 FRONT_SIZE = 512
+REFRAME_BELOW = 0.3
+FRONT_MARGIN = 1.5
+"""When the face found in the whole-mesh frontal view spans less than REFRAME_BELOW of the
+image width, the frontal view is rendered again framed on it (FRONT_MARGIN around the
+landmarks). Not done for heads that fill the view: on ICT, re-framing a face that already spans
+~40% of the image made rotation agreement slightly worse (median 0.5 -> 0.8 mm)."""
 SIDE_SIZE = 320
 SIDE_MARGIN = 1.6
 """Framing margin of the side views around the frontal view's landmarks."""
@@ -70,14 +77,15 @@ def _fail(msg: str, tried: list[str]) -> LandmarkError:
     parts = []
     if empty:
         found = [re.match(r"forward (\S+) roll (\d+) at (\d+) px", t) for t in empty]
+        parts.extend(t for t, m in zip(empty, found) if not m)
         found = [m.groups() for m in found if m]
-        if found and len(found) == len(empty):
+        if found:
             axes, rolls, sizes = (sorted({g[i] for g in found}, key=key)
                                   for i, key in ((0, str), (1, int), (2, int)))
+            crops = any(t.endswith("top crop: no face") for t in empty)
             parts.append(f"no face in {len(empty)} views: forward {'/'.join(axes)}, rolled "
-                         f"{'/'.join(rolls)} deg, at {' and '.join(sizes)} px")
-        else:
-            parts.extend(empty[:6])
+                         f"{'/'.join(rolls)} deg, at {' and '.join(sizes)} px"
+                         + (", whole and top-centre crops" if crops else ""))
     parts.extend(other[:6])
     if len(other) > 6:
         parts.append(f"{len(other) - 6} more")
@@ -119,12 +127,27 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
 
     cam = frame_mesh(target.vertices, up_v, fwd_v, width=front_size, height=front_size)
     front = render(None, None, cam, target=target, **shading)
-    lm = det.detect(front.rgb)
+    lm = None
+    for crop in (None,) + SMALL_FACE_CROPS:
+        lm = detect_cropped(det, front.rgb, crop)
+        if lm is not None:
+            break
     if lm is None:
         raise _fail("no face found in the frontal render", tried + ["frontal view: no face"])
     lifts: list[Lift] = [lift_pixels(target, cam, lm[:, :2], lm[:, 2])]
     yaws = [0.0]
     face_pts = lifts[0].points[lifts[0].valid]
+    if len(face_pts) >= MIN_FOUND and np.ptp(lm[:, 0]) < REFRAME_BELOW * front_size:
+        # a small face (a bust, a body): a second frontal view framed on the face
+        fcam = frame_mesh(target.vertices, up_v, fwd_v, width=front_size, height=front_size,
+                          margin=FRONT_MARGIN, focus=face_pts)
+        ffront = render(None, None, fcam, target=target, **shading)
+        flm = det.detect(ffront.rgb)
+        if flm is not None:
+            flift = lift_pixels(target, fcam, flm[:, :2], flm[:, 2])
+            if flift.valid.sum() >= lifts[0].valid.sum() - 5:
+                cam, front, lm, lifts = fcam, ffront, flm, [flift]
+                face_pts = flift.points[flift.valid]
     for yaw in side_yaws:
         # side views framed on the face found in the frontal view (with context for the
         # detector), so a smaller image gives the same precision
@@ -141,7 +164,7 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
     if found < MIN_FOUND:
         raise _fail(f"only {found} of {NUM_LANDMARKS} landmarks landed on the surface", tried)
     fit = score_landmarks(lift.points)
-    if not np.isfinite(fit.score) or fit.residual > 0.5:
+    if not np.isfinite(fit.score) or fit.residual > MAX_RESIDUAL:
         raise _fail(f"the detected points do not fit a face (residual {fit.residual:.2f})",
                     tried)
     heights = target.vertices @ up_v
