@@ -95,24 +95,42 @@ def closest_anchor(vertices: np.ndarray, faces: np.ndarray,
     return face, bary, pts
 
 
+DETECTOR_GATE_MM = 12.0
+"""A detection whose median distance to the template-embedding landmarks exceeds this (mm at a
+240 mm head height) is rejected in favour of the embedding (typically 1-3 mm)."""
+
+
 def detect_or_fallback(vertices: np.ndarray, faces: np.ndarray, up: np.ndarray,
                        forward: np.ndarray, fallback_points: np.ndarray | None,
                        use_detector: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """Landmarks of a sample: the inference detector, else ``fallback_points`` (L, 3) in the
-    sample's frame anchored by closest point. Returns points, face, bary, source name."""
+    sample's frame anchored by closest point. Returns points, face, bary and the source:
+    "detector", "fallback" (detection failed) or "fallback_rejected" (detection disagreed with
+    the template embedding by more than ``DETECTOR_GATE_MM``)."""
+    source = "fallback"
     if use_detector:
         try:
             from toporig_cli.landmarks import detect_landmarks
 
             ls = detect_landmarks(vertices, faces, up=up, forward=forward)
-            return ls.points, ls.face, ls.bary, "detector"
+            if fallback_points is None:
+                return ls.points, ls.face, ls.bary, "detector"
+            ok = np.isfinite(ls.points).all(1) & np.isfinite(fallback_points).all(1)
+            h = vertices @ up
+            mm = 240.0 / max(float(h.max() - h.min()), 1e-12)
+            gap = np.linalg.norm(ls.points[ok] - fallback_points[ok], axis=1) * mm
+            if ok.sum() >= 100 and float(np.median(gap)) <= DETECTOR_GATE_MM:
+                return ls.points, ls.face, ls.bary, "detector"
+            log.info("detection rejected (median %.1f mm from the template embedding)",
+                     float(np.median(gap)) if ok.any() else float("nan"))
+            source = "fallback_rejected"
         except (ToporigError, ImportError) as exc:
             log.info("landmark detection failed (%s); using the template embedding", exc)
     if fallback_points is None:
         nan = np.full((NUM_LANDMARKS, 3), np.nan)
         return nan, np.full(NUM_LANDMARKS, -1), np.zeros((NUM_LANDMARKS, 3)), "none"
     face, bary, pts = closest_anchor(vertices, faces, fallback_points)
-    return pts, face, bary, "fallback"
+    return pts, face, bary, source
 
 
 def template_embedding(model: ICTModel, use_detector: bool = True) -> dict[str, np.ndarray]:

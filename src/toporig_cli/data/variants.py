@@ -68,7 +68,7 @@ def vertex_groups(model: ICTModel) -> np.ndarray:
     return out
 
 
-def random_spec(rng: np.random.Generator, max_vertices: int | None = None) -> VariantSpec:
+def random_spec(rng: np.random.Generator) -> VariantSpec:
     """Sample which parts are present and where the head is cut."""
     groups = ["skin"]
     if rng.random() < 0.55:
