@@ -3,19 +3,23 @@
 Search: for each of the 6 axis directions taken as ``forward`` we render one small frontal view
 (``SEARCH_SIZE`` pixels) and run the detector on it rolled by 0/90/180/270 degrees (an image
 rotation, so the 24 axis-aligned frames cost 6 renders); MediaPipe copes with rolled faces, so
-the rolls of one axis stop at the first candidate that fits well (``GOOD_RESIDUAL``). Every detection is lifted onto the
-surface and scored by the residual of a similarity fit of the lifted 3D landmarks to MediaPipe's
-canonical template (``detect.template_landmarks``), relative to the template's size, plus
-``SYMMETRY_WEIGHT`` x the left/right asymmetry of the fitted points as a tie-breaker. Detector
-confidence alone is not used: on a cartoon head a side view can out-score the front, but its
-lifted points do not fit a face.
+the rolls of one axis stop at the first candidate that fits well (``GOOD_RESIDUAL``).
 
-If no candidate fits well, a second pass renders at twice the size and also looks in top-centre
-crops (``SMALL_FACE_CROPS``), for busts and bodies whose face is small in the view.
+Scoring: every detection is lifted onto the surface and scored by the residual of a similarity
+fit of the lifted 3D landmarks to MediaPipe's canonical template (``detect.template_landmarks``),
+relative to the template's size, plus ``SYMMETRY_WEIGHT`` x the left/right asymmetry of the
+fitted points as a tie-breaker (and a penalty for landmarks that did not land). Detector
+confidence is not used: on a cartoon head a side view can out-score the front, but its lifted
+points do not fit a face (a profile fits at ~0.3-0.7, a frontal ICT face at ~0.1).
 
-Refinement: the best candidate's fit rotation maps the template's +Y/+Z to the head's up/forward;
-we re-render at that frame, framed on the candidate's landmarks, and fit again
-(``REFINE_STEPS`` times), which also corrects tilts.
+Refinement: the best candidate's fit rotation maps the template's +Y/+Z to the head's
+up/forward; we re-render at that frame, framed on the candidate's landmarks, and fit again
+(``REFINE_STEPS`` times), which also corrects tilts. A refined frame within ``SNAP_DEG`` of an
+axis-aligned one is snapped to it.
+
+Small faces: if the refined best does not fit well, a second pass renders at twice the size and
+also looks in top-centre crops (``SMALL_FACE_CROPS``), for busts and bodies whose face is small
+in the view.
 """
 
 from __future__ import annotations

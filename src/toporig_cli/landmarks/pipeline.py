@@ -1,9 +1,21 @@
 """The whole landmark pipeline: orientation, frontal + side renders, MediaPipe, lifting.
 
-``detect_landmarks`` renders the head frontally in its (given or searched) frame at
-``FRONT_SIZE`` pixels, plus views yawed by ``SIDE_YAWS`` degrees so jaw-line and cheek landmarks
-are lifted from the view that sees them most squarely (see ``lift.combine_views``). Landmark
-faces/barycentrics index the given ``faces``.
+``detect_landmarks`` stages:
+
+1. Frame: the given (up, forward), or ``orient.find_orientation``'s search.
+2. Frontal view: the whole mesh framed at ``FRONT_SIZE`` px; if no face is found there, the
+   top-centre crops are tried; a face spanning under ``REFRAME_BELOW`` of the image is rendered
+   again framed on it.
+3. Side views yawed by ``SIDE_YAWS`` degrees, framed on the frontal landmarks, at ``SIDE_SIZE``.
+4. Lifting (``lift``): per view, rays through the 2D landmarks give face id + barycentrics on
+   the given ``faces``; misses, grazing hits and hits whose depth disagrees with MediaPipe's own
+   depth are flagged. Each landmark takes the eligible view that sees it most squarely
+   (``lift.combine_views``); its confidence is that view's |cos(ray, triangle normal)|.
+5. Checks: at least ``MIN_FOUND`` landmarks, and a template fit residual under
+   ``orient.MAX_RESIDUAL``; otherwise LandmarkError says what was tried.
+
+Head height is the mesh's extent along ``up`` (the whole mesh, neck and shoulders included), in
+the input's units.
 """
 
 from __future__ import annotations
