@@ -10,8 +10,7 @@ import typer
 
 from toporig_cli.cli.app import app
 from toporig_cli.cli.common import console, progress
-from toporig_cli.train.loop import TrainConfig, train
-from toporig_cli.train.report import plot_curves
+from toporig_cli.train.config import TrainConfig
 
 _DEFAULTS = TrainConfig(data=Path("."), out=Path("."))
 
@@ -49,6 +48,9 @@ def train_cli(
 
     Example: toporig train --data data/ --out runs/r1 --epochs 20
     """
+    from toporig_cli.train.loop import train
+    from toporig_cli.train.report import plot_curves
+
     cfg = TrainConfig(data=data, out=out, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, lr=lr, device=device, seed=seed,
                       max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),

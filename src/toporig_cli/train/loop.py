@@ -11,7 +11,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -27,40 +27,9 @@ from toporig_cli.eval.metrics import PairError, pair_error, summarize
 from toporig_cli.features.landmark_features import drop_landmarks
 from toporig_cli.model.checkpoint import load_weights, save_weights
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
+from toporig_cli.train.config import TrainConfig
 from toporig_cli.train.losses import mesh_loss
 from toporig_cli.train.samples import TrainingMesh, training_mesh
-
-
-@dataclass
-class TrainConfig:
-    """Every knob of ``toporig train``; the CLI's defaults come from here."""
-
-    data: Path
-    out: Path
-    stage: int = 1
-    init: Path | None = None
-    epochs: int = 20
-    batch: int = 16  # AU queries per optimizer step (the paper's global batch)
-    vertex_budget: int = 48_000  # vertex x AU queries per forward pass, bounds CPU memory/time
-    lr: float | None = None  # 5e-4 in stage 1, 1e-4 in stage 2
-    lr_min: float = 1e-6
-    clip: float = 1.0
-    seed: int = 0
-    device: str = "cpu"
-    width: int = 128
-    val_meshes: int = 12
-    checkpoint_minutes: float = 3.0
-    max_minutes: float | None = None
-    streams: tuple[str, ...] = ("ict", "transfer")
-    data_fraction: float = 1.0
-    landmarks: bool = True
-    fourier: bool = True
-    resume: bool = False
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def learning_rate(self) -> float:
-        return self.lr if self.lr is not None else (5e-4 if self.stage == 1 else 1e-4)
 
 
 def load_split(cfg: TrainConfig, data: DataDir, split: str,

@@ -1,0 +1,38 @@
+"""Training settings, importable without torch so the CLI can show its defaults quickly."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass
+class TrainConfig:
+    """Every knob of ``toporig train``; the CLI's defaults come from here."""
+
+    data: Path
+    out: Path
+    stage: int = 1
+    init: Path | None = None
+    epochs: int = 20
+    batch: int = 16  # AU queries per optimizer step (the paper's global batch)
+    vertex_budget: int = 48_000  # vertex x AU queries per forward pass, bounds CPU memory/time
+    lr: float | None = None  # 5e-4 in stage 1, 1e-4 in stage 2
+    lr_min: float = 1e-6
+    clip: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    width: int = 128
+    val_meshes: int = 12
+    checkpoint_minutes: float = 3.0
+    max_minutes: float | None = None
+    streams: tuple[str, ...] = ("ict", "transfer")
+    data_fraction: float = 1.0
+    landmarks: bool = True
+    fourier: bool = True
+    resume: bool = False
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def learning_rate(self) -> float:
+        return self.lr if self.lr is not None else (5e-4 if self.stage == 1 else 1e-4)
