@@ -50,9 +50,12 @@ def test_every_mesh_is_valid_and_welded(built):
         # jawOpen moves something by a plausible amount (mm at 240 mm head height)
         jaw = np.linalg.norm(s.deltas[LEARNED.index("jawOpen")].astype(np.float32), axis=1)
         assert 10.0 < jaw.max() * s.mm_scale < 60.0
-        if rec["stream"] == "transfer" and rec.get("targets") == "transfer":
-            dropped = [LEARNED.index(n) for n in STREAM2_DROPPED]
+        dropped = [LEARNED.index(n) for n in STREAM2_DROPPED]
+        if s.targets == "transfer":
             assert not s.control_mask[dropped].any()
+            assert np.all(s.deltas[dropped] == 0)
+        else:  # ICT topology or exactly carried targets: every control supervised
+            assert s.control_mask.all()
 
 
 def test_splits_disjoint_and_stable(built):

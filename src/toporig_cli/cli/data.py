@@ -18,15 +18,28 @@ app.add_typer(data_app, name="data")
 
 @data_app.command("build")
 def build_cmd(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Data directory to write (resumed if it exists).")],
-    ict: Annotated[str | None, typer.Option("--ict", help="FaceXModel folder or the folder holding FaceXModel.tar.xz (default: $TOPORIG_ICT, then the user cache).")] = None,
-    identities: Annotated[int, typer.Option("--identities", "-n", min=1, help="Number of identities.")] = 100,
-    seed: Annotated[int, typer.Option("--seed", help="Random seed (samples are deterministic per seed and identity).")] = 0,
+    out: Annotated[Path, typer.Option(
+        "--out", "-o", help="Data directory to write (resumed if it exists).")],
+    ict: Annotated[str | None, typer.Option(
+        "--ict", help="FaceXModel folder or the folder holding FaceXModel.tar.xz "
+        "(default: $TOPORIG_ICT, then the user cache).")] = None,
+    identities: Annotated[int, typer.Option(
+        "--identities", "-n", min=1, help="Number of identities.")] = 100,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Random seed (samples are deterministic per seed and identity).")] = 0,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
-    transfer_per_identity: Annotated[int, typer.Option("--transfer-per-identity", min=0, help="Remeshed transferred samples per identity.")] = 1,
-    time_limit: Annotated[float | None, typer.Option("--time-limit", min=0.0, help="Minutes after which no new identity starts (the manifest covers what finished).")] = None,
-    transfer_error_identities: Annotated[int, typer.Option("--transfer-error-identities", min=0, help="Identities for the transfer-error measurement written to DIR/transfer_error.md (0: skip).")] = 2,
-    no_landmarks: Annotated[bool, typer.Option("--no-landmarks", help="Skip the detector; use the ICT template embedding for every sample.")] = False,
+    transfer_per_identity: Annotated[int, typer.Option(
+        "--transfer-per-identity", min=0,
+        help="Remeshed (topology-diverse) samples per identity.")] = 1,
+    time_limit: Annotated[float | None, typer.Option(
+        "--time-limit", min=0.0, help="Minutes after which no new identity starts (the "
+        "manifest covers what finished).")] = None,
+    transfer_error_identities: Annotated[int, typer.Option(
+        "--transfer-error-identities", min=0, help="Identities for the transfer-error "
+        "measurement written to DIR/transfer_error.md (0: skip).")] = 2,
+    no_landmarks: Annotated[bool, typer.Option(
+        "--no-landmarks", help="Skip the detector; use the ICT template embedding for every "
+        "sample.")] = False,
 ) -> None:
     """Build ICT-topology and remeshed-transferred samples with landmarks.
 

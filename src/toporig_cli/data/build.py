@@ -281,7 +281,8 @@ class IdentityBuilder:
                                 self.s.landmarks)
         arrays = _pack(v, f, d, eye, place, np.ones(len(LEARNED), bool), lm)
         records.append(self._write(ids[0], identity, "ict", arrays,
-                                   {"variant": spec.describe(), "placement": place.describe(),
+                                   {"variant": spec.describe(), "targets": "ict",
+                                    "placement": place.describe(),
                                     "landmarks": lm[3], "identity_params": person.params},
                                    time.perf_counter() - t0))
         # stream 2: remeshed + transferred

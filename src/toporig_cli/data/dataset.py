@@ -22,7 +22,8 @@ class Sample:
     """One training mesh.
 
     Attributes:
-        id, identity, stream ("ict" | "transfer").
+        id, identity, stream ("ict" | "transfer"), targets ("ict" | "exact" | "transfer": how
+        the targets were made).
         vertices: (V, 3) float32 neutral in the sample's own units and pose.
         faces: (F, 3) int32 triangles.
         deltas: (K, V, 3) float16 displacement per learned control (same units and frame).
@@ -37,6 +38,7 @@ class Sample:
     id: str
     identity: int
     stream: str
+    targets: str
     vertices: np.ndarray
     faces: np.ndarray
     deltas: np.ndarray
@@ -58,8 +60,9 @@ class Sample:
 class DataDir:
     """A built data directory: manifest, splits, lazily loaded samples.
 
-    ``control_mask`` of transfer samples is also ANDed with the manifest's ``stream2_dropped``
-    (so a list decided after the build still applies).
+    ``control_mask`` of samples whose targets were transferred (``targets == "transfer"``) is also
+    ANDed with the manifest's ``stream2_dropped`` (so a list decided after the build still
+    applies); remeshed samples with exactly carried targets (``targets == "exact"``) keep all.
     """
 
     def __init__(self, root: str | Path):
@@ -114,9 +117,11 @@ def load_sample(path: Path, record: dict, drop_mask: np.ndarray | None = None) -
     except (OSError, ValueError) as exc:
         raise DataError(f"{path}: unreadable sample ({exc})") from None
     mask = a["control_mask"].astype(bool)
-    if record["stream"] == "transfer" and drop_mask is not None:
+    if record.get("targets", record["stream"]) == "transfer" and drop_mask is not None:
         mask = mask & drop_mask
     return Sample(id=record["id"], identity=int(record["identity"]), stream=record["stream"],
+                  targets=record.get("targets", "ict" if record["stream"] == "ict" else
+                                     "transfer"),
                   vertices=a["vertices"], faces=a["faces"], deltas=a["deltas"],
                   control_mask=mask, landmarks=a["landmarks"],
                   landmark_face=a["landmark_face"], landmark_bary=a["landmark_bary"],
