@@ -6,6 +6,15 @@ Layout written (see ``data/dataset.py`` for the reader)::
     DIR/samples/<id>.npz         one mesh with its 45 learned targets and landmarks
     DIR/ict_template_landmarks.npz   the ICT template's landmark embedding (ICT triangles)
 
+Streams (each sample's ``targets`` says how its deltas were made):
+
+* ``ict`` (``targets: ict``): the identity on ICT topology (parts, neck cut, back of head vary).
+* ``transfer``: the identity remeshed by pymeshlab (2k-30k vertices, mostly 3k-12k).
+  ``targets: exact`` (90%): remeshed with the mouth opened, every vertex carried back to the
+  neutral through its known surface point, deltas barycentric on the ICT triangles (exact).
+  ``targets: transfer`` (10%): the neutral remeshed as is (lips may fuse), deltas transferred as
+  in App. A (``data/transfer.py``); ``controls.STREAM2_DROPPED`` are masked out there.
+
 Every sample file is written atomically and verified on resume, so a killed build restarts where
 it stopped. Samples are deterministic in (seed, identity).
 """
