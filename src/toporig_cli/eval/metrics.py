@@ -4,7 +4,11 @@ Each neutral is standardized to a height of 240 mm, where height is the neutral'
 its up axis with whatever parts the mesh includes. Only vertices whose reference displacement
 exceeds a threshold count (0.01 mm; 1 mm for the moving-region mask). MAE is coordinate-wise;
 Q95 is the 95th percentile of per-vertex Euclidean error. Both are averaged over
-identity-control pairs by the caller.
+identity-control pairs by the caller (``summarize``); a method's numbers are also given as a
+fraction of the zero-displacement method's on the same pairs (``fraction_of``).
+
+``best_gain`` and ``pair_error(..., gain=...)`` serve reference rigs: the error after the best
+per-control gain tells a rig whose shapes are right but whose amplitude differs from a wrong one.
 """
 
 from __future__ import annotations
@@ -32,6 +36,11 @@ class PairError:
     count: int
 
 
+def reference_mask(ref: np.ndarray, scale_mm: float, mask_mm: float = MASK_MM) -> np.ndarray:
+    """(V,) bool: vertices whose reference displacement (V, 3) exceeds ``mask_mm`` (in mm)."""
+    return np.linalg.norm(np.asarray(ref, np.float64), axis=1) * scale_mm > mask_mm
+
+
 def pair_error(pred: np.ndarray, ref: np.ndarray, scale_mm: float,
                mask_mm: float = MASK_MM) -> PairError:
     """pred, ref: (V, 3) displacements in mesh units; ``scale_mm`` from ``mm_scale``."""
@@ -52,3 +61,35 @@ def summarize(errors: list[PairError]) -> dict[str, float]:
         return {"mae_mm": float("nan"), "q95_mm": float("nan"), "pairs": 0}
     return {"mae_mm": float(np.mean([e.mae for e in ok])),
             "q95_mm": float(np.mean([e.q95 for e in ok])), "pairs": len(ok)}
+
+
+def pair_errors(pred: np.ndarray, ref: np.ndarray, scale_mm: float,
+                masks_mm: tuple[float, ...] = (MASK_MM, MOVING_MASK_MM)) -> tuple[PairError, ...]:
+    """``pair_error`` of (V, 3) ``pred`` against (V, 3) ``ref`` for each mask threshold."""
+    return tuple(pair_error(pred, ref, scale_mm, m) for m in masks_mm)
+
+
+def vertex_error_mm(pred: np.ndarray, ref: np.ndarray, scale_mm: float) -> np.ndarray:
+    """(V,) per-vertex Euclidean error in mm of (V, 3) displacements (for error maps)."""
+    return np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(ref, np.float64),
+                          axis=1) * scale_mm
+
+
+def best_gain(pred: np.ndarray, ref: np.ndarray, scale_mm: float = 1.0,
+              mask_mm: float = MASK_MM) -> float:
+    """The scalar g minimizing |g * pred - ref|^2 over the masked vertices of (V, 3) fields
+    (0 when ``pred`` is zero there)."""
+    mask = reference_mask(ref, scale_mm, mask_mm)
+    p = np.asarray(pred, np.float64)[mask]
+    r = np.asarray(ref, np.float64)[mask]
+    den = float((p * p).sum())
+    return float((p * r).sum() / den) if den > 0 else 0.0
+
+
+def fraction_of(method: dict[str, float], zero: dict[str, float]) -> dict[str, float]:
+    """A method's summary (``summarize``) as fractions of zero displacement's on the same pairs:
+    {"mae_frac", "q95_frac"} (NaN when zero's is 0 or NaN)."""
+    def frac(a: float, b: float) -> float:
+        return float(a / b) if b and np.isfinite(b) and np.isfinite(a) else float("nan")
+    return {"mae_frac": frac(method["mae_mm"], zero["mae_mm"]),
+            "q95_frac": frac(method["q95_mm"], zero["q95_mm"])}
