@@ -29,19 +29,19 @@ import logging
 import os
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from toporig_cli import __version__
 from toporig_cli.core.asset import Asset, Material
 from toporig_cli.core.files import atomic_write_bytes
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import ExportError
+from toporig_cli.features.geometry import vertex_normals
 from toporig_cli.io.gltf import read_accessor, sniff_mime
+from toporig_cli.rig.targets import ExtraPrimitive
 
 log = logging.getLogger(__name__)
 
@@ -50,33 +50,6 @@ ELEMENT_ARRAY_BUFFER = 34963
 FLOAT = 5126
 NORMAL_CHUNK = 8
 """Targets whose displaced normals are computed at once (bounds temporary memory)."""
-
-
-@dataclass
-class ExtraPrimitive:
-    """A new piece (e.g. an inserted eyeball or inner mouth), written as its own mesh + node at
-    the scene root, so its coordinates are world space.
-
-    Attributes:
-        name: mesh and node name.
-        positions: (N, 3) float, world space.
-        triangles: (F, 3) int.
-        deltas: (K, N, 3) float world-space deltas for the same K targets, or None (static).
-        uv: (N, 2) float (glTF convention) or None.
-        normals: (N, 3) float or None.
-        color: RGBA base color.
-        texture, texture_mime: optional encoded PNG/JPEG base-color texture (needs ``uv``).
-    """
-
-    name: str
-    positions: np.ndarray
-    triangles: np.ndarray
-    deltas: np.ndarray | None = None
-    uv: np.ndarray | None = None
-    normals: np.ndarray | None = None
-    color: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
-    texture: bytes | None = None
-    texture_mime: str | None = None
 
 
 class _Builder:
@@ -160,25 +133,6 @@ def _num(x: Any) -> float | int:
     """A float32/int scalar as an exact JSON number."""
     v = float(x)
     return int(v) if v.is_integer() and abs(v) < 2**53 else v
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals of (..., V, 3) vertex batches; (..., V, 3), zero for
-    vertices no face uses."""
-    v = np.asarray(vertices, np.float64)
-    if len(faces) == 0:
-        return np.zeros_like(v)
-    a, b, c = (np.take(v, faces[:, i], axis=-2) for i in range(3))
-    fn = np.cross(b - a, c - a)  # (..., F, 3), length = 2 * area
-    nv = v.shape[-2]
-    inc = sp.csr_matrix((np.ones(faces.size), (faces.reshape(-1),
-                                               np.repeat(np.arange(len(faces)), 3))),
-                        shape=(nv, len(faces)))
-    lead = fn.shape[:-2]
-    flat = np.moveaxis(fn, -2, 0).reshape(len(faces), -1)
-    acc = np.moveaxis((inc @ flat).reshape((nv, *lead, 3)), 0, -2)
-    length = np.linalg.norm(acc, axis=-1, keepdims=True)
-    return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
 
 
 def _check_targets(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]) -> int:
@@ -520,14 +474,32 @@ def _add_extras(doc: dict, builder: _Builder, extras: Sequence[ExtraPrimitive],
             raise ExportError(f"extra primitive {e.name!r}: positions/triangles must be (N, 3)")
         if len(tri) and (tri.min() < 0 or tri.max() >= len(pos)):
             raise ExportError(f"extra primitive {e.name!r}: triangle index out of range")
-        prim = _primitive_json(builder, pos, tri, e.uv, e.normals, None,
+        colors = None if e.colors is None else np.asarray(e.colors, np.float64)
+        if colors is not None and colors.shape != (len(pos), 4):
+            raise ExportError(f"extra primitive {e.name!r}: colors must be (N, 4)")
+        prim = _primitive_json(builder, pos, tri, e.uv, e.normals, colors,
                                f"extra primitive {e.name!r}")
-        mat = Material(name=e.name, base_color=tuple(e.color), texture=e.texture,
+        base = e.base_color
+        if colors is not None:  # COLOR_0 multiplies the base colour: keep only its alpha
+            base = (1.0, 1.0, 1.0, float(base[3]))
+        mat = Material(name=e.name, base_color=tuple(base), texture=e.texture,
                        texture_mime=e.texture_mime)
         prim["material"] = _material_json(doc, builder, mat, e.uv is not None)
         if k:
             deltas = e.deltas if e.deltas is not None else np.zeros((k, len(pos), 3))
-            prim["targets"] = [{"POSITION": builder.delta_accessor(deltas[j])} for j in range(k)]
+            with_normals = "NORMAL" in prim["attributes"]
+            n0 = vertex_normals(pos, tri) if with_normals else None
+            prim["targets"] = []
+            for j in range(k):
+                tgt = {"POSITION": builder.delta_accessor(deltas[j])}
+                if with_normals:
+                    moved = deltas[j].any(axis=1)
+                    dn = np.zeros_like(pos)
+                    if moved.any():
+                        dn = vertex_normals(pos + deltas[j], tri) - n0
+                        dn[~moved & (np.linalg.norm(dn, axis=1) < 1e-7)] = 0.0
+                    tgt["NORMAL"] = builder.delta_accessor(dn)
+                prim["targets"].append(tgt)
         mesh["primitives"].append(prim)
     if k:
         mesh["weights"] = [0.0] * k

@@ -16,13 +16,23 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit area-weighted vertex normals; isolated vertices get (0, 0, 0)."""
-    fn = face_normals(vertices, faces)
-    vn = np.zeros_like(vertices, dtype=np.float64)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
+    """Unit area-weighted vertex normals of (V, 3) vertices, or of a batch (..., V, 3) sharing
+    (F, 3) faces; isolated vertices get (0, 0, 0). The project's one vertex-normal function."""
+    v = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return np.zeros_like(v)
+    a, b, c = (np.take(v, faces[:, i], axis=-2) for i in range(3))
+    fn = np.cross(b - a, c - a)  # (..., F, 3), length = 2 * area
+    nv = v.shape[-2]
+    inc = sp.csr_matrix((np.ones(faces.size), (faces.reshape(-1),
+                                               np.repeat(np.arange(len(faces)), 3))),
+                        shape=(nv, len(faces)))
+    lead = fn.shape[:-2]
+    flat = np.moveaxis(fn, -2, 0).reshape(len(faces), -1)
+    acc = np.moveaxis(np.asarray(inc @ flat).reshape((nv, *lead, 3)), 0, -2)
+    norm = np.linalg.norm(acc, axis=-1, keepdims=True)
+    return np.divide(acc, norm, out=np.zeros_like(acc), where=norm > 0)
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ Everything here is modelled by this project's own code (no ICT or third-party me
 mouth-interior bag, upper and lower dentition with gums, and a tongue, sized and placed from the
 lip and jaw landmarks behind the lips. The same builders make the eyeballs ``rig.gaze`` inserts.
 
-Every added part is an ``ExtraPrimitive``: a separate component in world space, so the face
+Every added part is an ``ExtraPrimitive`` (defined in ``rig.targets``): a separate component in world space, so the face
 surface and its connectivity are never touched. ``ExtraPrimitive.jaw_weight`` tells the rig how a
 part moves: 0 = fixed to the upper face (upper teeth, upper gums), 1 = follows the lower jaw
 rigidly (lower teeth, lower gums, tongue), in between = blended (the bag's walls).
@@ -20,13 +20,15 @@ the occlusal plane at the inner-lip midpoint's height.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from toporig_cli.core.asset import Material, Primitive
+from toporig_cli.core.asset import Material
 from toporig_cli.errors import LandmarkError
+from toporig_cli.features.geometry import vertex_normals
 from toporig_cli.landmarks.schema import LandmarkSet
+from toporig_cli.rig.targets import ExtraPrimitive
 
 # MediaPipe indices used to place the mouth.
 LIP_CORNERS_OUTER = (61, 291)
@@ -55,57 +57,8 @@ _LOWER_TEETH_MM = ((5.0, 9.0, 6.0), (5.5, 9.5, 6.0), (7.0, 10.0, 7.5), (7.0, 8.0
                    (7.0, 7.5, 8.5), (11.0, 7.0, 10.5), (10.5, 6.5, 10.0))
 
 
-@dataclass
-class ExtraPrimitive:
-    """One added part, in world space (N vertices, F triangles).
-
-    Attributes:
-        name: unique part name ("teeth_upper", "eyeball_L", ...).
-        role: "eyeball", "sclera_backing", "mouth_bag", "gums_upper", "gums_lower",
-            "teeth_upper", "teeth_lower" or "tongue".
-        positions: (N, 3) float64 world positions.
-        triangles: (F, 3) int64, counter-clockwise seen from outside.
-        normals: (N, 3) float64 unit vertex normals.
-        colors: (N, 4) float64 RGBA in [0, 1].
-        material: the part's material (base colour = the dominant vertex colour).
-        jaw_weight: (N,) float64 in [0, 1]: 0 fixed to the upper face, 1 follows the lower jaw.
-        side: "left"/"right" for eye parts, None otherwise.
-    """
-
-    name: str
-    role: str
-    positions: np.ndarray
-    triangles: np.ndarray
-    normals: np.ndarray
-    colors: np.ndarray
-    material: Material
-    jaw_weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    side: str | None = None
-
-    def __post_init__(self) -> None:
-        if len(self.jaw_weight) != len(self.positions):
-            self.jaw_weight = np.zeros(len(self.positions))
-
-    def to_primitive(self, material_index: int | None = None) -> Primitive:
-        """This part as an asset ``Primitive`` (identity world transform)."""
-        return Primitive(positions=self.positions.copy(), triangles=self.triangles.copy(),
-                         normals=self.normals.copy(), colors=self.colors.copy(),
-                         material=material_index, name=self.name)
-
-
 # ---------------------------------------------------------------------------------------------
 # Mesh builders (pure functions, local frames; callers place them).
-
-
-def vertex_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(N, 3) area-weighted unit vertex normals of (N, 3) positions and (F, 3) triangles."""
-    tri = positions[triangles]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(positions)
-    for k in range(3):
-        np.add.at(n, triangles[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return n / np.where(length > 0, length, 1.0)
 
 
 def uv_sphere(n_lat: int = 16, n_lon: int = 24) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,271 @@
+"""``toporig rig HEAD... -o OUT.glb``: 45 learned blendshapes + rigid gaze + inner mouth."""
+
+from __future__ import annotations
+
+import glob
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from toporig_cli.cli.app import app
+from toporig_cli.cli.common import check_output, console, console_err
+from toporig_cli.errors import InputError, ToporigError
+
+OUT_SUFFIX = "_rigged.glb"
+
+
+def expand_inputs(items: list[str]) -> list[Path]:
+    """Files, folders (their mesh files, sorted) and globs -> unique paths, in order. A path
+    that does not exist and is no glob stays, so the rig reports it."""
+    from toporig_cli.io import SUFFIXES
+
+    out: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            out += sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in SUFFIXES)
+        elif not p.exists() and any(ch in item for ch in "*?["):
+            matches = sorted(Path(m) for m in glob.glob(item, recursive=True))
+            if not matches:
+                raise InputError(f"{item}: no files match")
+            out += [m for m in matches if m.is_file()]
+        else:
+            out.append(p)
+    seen, unique = set(), []
+    for p in out:
+        key = str(p.resolve()) if p.exists() else str(p)
+        if key not in seen:
+            seen.add(key)
+            unique.append(p)
+    if not unique:
+        raise InputError("no input meshes found")
+    return unique
+
+
+_WORKER: dict = {}
+
+
+def load_net(weights: Path | None, device: str):
+    """``load_weights`` with a clear message when the bundled weights are not installed."""
+    from toporig_cli.errors import WeightsError
+    from toporig_cli.model.checkpoint import bundled_weights, load_weights
+
+    if weights is None and not bundled_weights().is_file():
+        raise WeightsError(f"the bundled weights are not installed ({bundled_weights()}); "
+                           "pass --weights FILE.safetensors")
+    return load_weights(weights, device)
+
+
+def _init_worker(weights: str | None, device: str, threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(max(1, threads))
+    _WORKER["net"], _WORKER["meta"] = load_net(Path(weights) if weights else None, device)
+
+
+def _run_one(job: tuple) -> dict:
+    """Rig one file in a worker; never raises (the batch goes on)."""
+    src, out, opts, preview, heatmap = job
+    from toporig_cli.rig.pipeline import rig_file
+
+    try:
+        run = rig_file(Path(src), Path(out), _WORKER["net"], opts, meta=_WORKER["meta"],
+                       preview=Path(preview) if preview else None, heatmap=heatmap)
+        bad = run.validator is not None and run.validator["errors"] > 0
+        return {"input": src, "output": out, "ok": not bad, "targets": run.targets,
+                "error": f"validator: {run.validator['errors']} errors" if bad else None,
+                "faces": run.faces, "seconds": run.timings.get("total", 0.0),
+                "errors": None if run.validator is None else run.validator["errors"],
+                "info": run.info, "timings": run.timings}
+    except ToporigError as exc:
+        return {"input": src, "output": out, "ok": False, "error": str(exc)}
+    except Exception as exc:  # noqa: BLE001 - one broken asset must not stop the batch
+        return {"input": src, "output": out, "ok": False,
+                "error": f"internal error: {type(exc).__name__}: {exc}"}
+
+
+@app.command("rig")
+def rig_cli(
+    inputs: Annotated[list[str], typer.Argument(
+        help="Head meshes (.obj, .ply, .gltf, .glb), folders or globs.", show_default=False)],
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Output .glb/.gltf (one input).", dir_okay=False)] = None,
+    out_dir: Annotated[Path | None, typer.Option(
+        "--out-dir", help=f"Output folder for a batch: <stem>{OUT_SUFFIX} per input.",
+        file_okay=False)] = None,
+    weights: Annotated[Path | None, typer.Option(
+        help="Weights (.safetensors + .json sidecar); default: the bundled weights.",
+        dir_okay=False)] = None,
+    landmarks: Annotated[Path | None, typer.Option(
+        help="Landmarks JSON (toporig-landmarks/1 or a 478x3 list) instead of detection.",
+        dir_okay=False)] = None,
+    names: Annotated[str, typer.Option(
+        help="Target names: ict (53, ICT order) or arkit (Apple's 52).")] = "ict",
+    no_gaze: Annotated[bool, typer.Option("--no-gaze", help="No eyeLook targets.")] = False,
+    no_mouth: Annotated[bool, typer.Option(
+        "--no-mouth", help="Do not insert an inner mouth.")] = False,
+    replace_mouth: Annotated[bool, typer.Option(
+        "--replace-mouth", help="Insert our inner mouth even when the head has one (the "
+        "head's own stays, jaw-coupled).")] = False,
+    controls: Annotated[str | None, typer.Option(
+        help="Only these controls, comma-separated (ICT or ARKit names).")] = None,
+    gaze_max_deg: Annotated[str | None, typer.Option(
+        "--gaze-max-deg", help="Max eye rotation: '30' or 'up=25,down=30,in=30,out=35' "
+        "(the defaults).")] = None,
+    preview: Annotated[Path | None, typer.Option(
+        help="Also write a contact-sheet PNG (a folder for a batch).")] = None,
+    heatmap: Annotated[bool, typer.Option(
+        "--heatmap", help="Colour the contact sheet by displacement magnitude.")] = False,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    jobs: Annotated[int, typer.Option(help="Parallel processes for a batch.", min=1)] = 1,
+) -> None:
+    """Rig HEAD: 45 learned FACS blendshapes, 8 rigid gaze targets and an inner mouth with
+    rigid teeth, written as glTF morph targets (mesh.extras.targetNames).
+
+    The input's vertices, triangles, UVs and materials are kept byte-identical; inserted
+    eyeballs and the inner mouth are separate meshes with the same targets. Several inputs,
+    folders or globs make a batch (with --out-dir); a failing asset does not stop it, a
+    summary table ends it, and the exit code is 1 if any failed.
+
+    Example: toporig rig examples/head.glb -o head_rigged.glb --preview head_preview.png
+    """
+    from toporig_cli.controls import parse_controls
+    from toporig_cli.rig.gaze import parse_gaze_max_deg
+    from toporig_cli.rig.pipeline import RigOptions
+    from toporig_cli.rig.predict import resolve_device
+
+    paths = expand_inputs(inputs)
+    if names not in ("ict", "arkit"):
+        raise InputError(f"--names must be ict or arkit, got {names!r}")
+    try:
+        wanted = parse_controls(controls) if controls else None
+        limits = parse_gaze_max_deg(gaze_max_deg)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    if controls and names == "arkit" and "tongueout" in controls.lower():
+        wanted = tuple(wanted or ()) + ("tongueOut",)
+    dev = resolve_device(device)
+    if (output is None) == (out_dir is None):
+        raise InputError("give exactly one of -o/--output (one input) or --out-dir (batch)")
+    if output is not None and len(paths) > 1:
+        raise InputError(f"-o takes one input, got {len(paths)}; use --out-dir for a batch")
+    if landmarks is not None and len(paths) > 1:
+        raise InputError("--landmarks belongs to one head; rig a batch without it")
+    if output is not None and output.suffix.lower() not in (".glb", ".gltf"):
+        raise InputError(f"{output}: the output must be .glb or .gltf")
+    opts = RigOptions(names=names, gaze=not no_gaze, mouth=not no_mouth,
+                      replace_mouth=replace_mouth, controls=wanted, gaze_max_deg=limits,
+                      landmarks_path=landmarks, device=dev)
+    if output is not None:
+        outs = [output]
+    else:
+        if not out_dir.exists():
+            out_dir.mkdir(parents=True)
+        outs = [out_dir / f"{p.stem}{OUT_SUFFIX}" for p in paths]
+    previews: list[Path | None] = [None] * len(paths)
+    if preview is not None:
+        if len(paths) == 1 and preview.suffix.lower() == ".png":
+            previews = [preview]
+        else:
+            preview.mkdir(parents=True, exist_ok=True)
+            previews = [preview / f"{o.stem}.png" for o in outs]
+
+    if len(paths) == 1:
+        _single(paths[0], outs[0], previews[0], opts, weights, heatmap, force, dev)
+        return
+    _batch(paths, outs, previews, opts, weights, heatmap, force, dev, jobs)
+
+
+def _single(src: Path, out: Path, preview: Path | None, opts, weights: Path | None,
+            heatmap: bool, force: bool, dev: str) -> None:
+    from toporig_cli.rig.pipeline import rig_file
+
+    if not src.exists():
+        raise InputError(f"{src}: file not found")
+    check_output(out, force, (src,))
+    if preview is not None:
+        check_output(preview, force, (src, out))
+    net, meta = load_net(weights, dev)
+    run = rig_file(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)
+    t = run.timings
+    stages = ", ".join(f"{k} {v:.1f}s" for k, v in t.items() if k != "total")
+    val = ("" if run.validator is None else
+           f", validator {run.validator['errors']} errors")
+    eyes = ", ".join(f"{e['side']} {'inserted' if e['inserted'] else 'found'}"
+                     for e in run.info.get("eyes", [])) or "none"
+    console.print(f"{src} -> {out}: {run.targets} targets, {run.faces} faces, eyes {eyes}, "
+                  f"mouth {run.info.get('mouth')}{val}, {t['total']:.1f}s ({stages})"
+                  + (f"; preview {preview}" if preview else ""), highlight=False)
+    if run.validator is not None and run.validator["errors"]:
+        raise ToporigError(f"{out}: the Khronos validator reports "
+                           f"{run.validator['errors']} errors (see `toporig validate {out}`)")
+
+
+def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opts,
+           weights: Path | None, heatmap: bool, force: bool, dev: str, jobs: int) -> None:
+    from rich.table import Table
+
+    load_net(weights, dev)  # fail once, early, on missing or broken weights
+    results: list[dict] = []
+    todo = []
+    for src, out, prev in zip(paths, outs, previews):
+        try:
+            if not src.exists():
+                raise InputError(f"{src}: file not found")
+            check_output(out, force, (src,))
+            if prev is not None:
+                check_output(prev, force, (src, out))
+            todo.append((str(src), str(out), opts, str(prev) if prev else None, heatmap))
+        except ToporigError as exc:
+            results.append({"input": str(src), "output": str(out), "ok": False,
+                            "error": str(exc)})
+    jobs = max(1, min(jobs, len(todo) or 1))
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    if jobs == 1:
+        _init_worker(str(weights) if weights else None, dev, threads)
+        for job in todo:
+            res = _run_one(job)
+            _report(res)
+            results.append(res)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=_init_worker,
+                                 initargs=(str(weights) if weights else None, dev,
+                                           threads)) as pool:
+            futures = [pool.submit(_run_one, job) for job in todo]
+            for fut in as_completed(futures):
+                res = fut.result()
+                _report(res)
+                results.append(res)
+    order = {str(p): i for i, p in enumerate(paths)}
+    results.sort(key=lambda r: order.get(r["input"], 0))
+    table = Table(title="toporig rig")
+    for col in ("input", "output", "status", "targets", "faces", "seconds", "validator"):
+        table.add_column(col)
+    for r in results:
+        if r["ok"]:
+            table.add_row(r["input"], r["output"], "[green]ok[/]", str(r["targets"]),
+                          str(r["faces"]), f"{r['seconds']:.1f}",
+                          "-" if r["errors"] is None else f"{r['errors']} errors")
+        else:
+            table.add_row(r["input"], r["output"], f"[red]failed[/]: {r['error']}", "", "", "",
+                          "")
+    console.print(table)
+    failed = sum(not r["ok"] for r in results)
+    if failed:
+        console_err.print(f"[bold red]{failed} of {len(results)} failed[/]", highlight=False)
+        raise typer.Exit(code=1)
+
+
+def _report(res: dict) -> None:
+    if res["ok"]:
+        console_err.print(f"ok  {res['input']} -> {res['output']} ({res['seconds']:.1f}s)",
+                          highlight=False)
+    else:
+        console_err.print(f"[red]failed[/] {res['input']}: {res['error']}", highlight=False)

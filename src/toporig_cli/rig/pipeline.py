@@ -1,0 +1,476 @@
+"""The whole rig of one head: landmarks -> network -> rigid eyes and mouth -> named targets.
+
+Dimension letters: V welded vertices, F welded faces, K output targets, L = 478 landmarks.
+
+Stages (each timed into ``RigResult.timings``):
+
+1. ``weld``: the welded world-space view (``core.weld``); everything below runs on it and the
+   result scatters back to the input's primitives, so split copies move identically.
+2. ``landmarks``: MediaPipe detection (``landmarks.pipeline``), or a user file re-anchored onto
+   the welded surface by closest point (``anchor_points``).
+3. ``eyes``: eye components and sphere fits, inserted eyeballs where an eye is fused or missing
+   (``rig.gaze.find_eyes``). A fused eye's surface is left as it is: the inserted eyeball sits
+   behind it, so its rotation only shows where the face has an opening.
+4. ``mouth_detect``: the input's own teeth/tongue/mouth bag (``rig.mouth.find_oral_geometry``).
+5. ``features`` + ``network``: the 45 learned controls on the whole welded mesh, AU-chunked.
+6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
+   network's eye motion is suppressed for gaze, App. C); gaze = rigid rotations about each
+   sphere centre (no lid-follow: the network is not trained on the 8 gaze controls, so the skin
+   does not move for them); the lower jaw's rigid motion per control is the Kabsch fit of the
+   chin and lower-lip landmarks (only the 4 jaw controls move teeth, ``rig.mouth.JAW_CONTROLS``);
+   the input's oral parts and every inserted part move by it, weighted by their jaw weight.
+7. ``names``: ICT order and names, or Apple's 52 ARKit names (browInnerUp and cheekPuff are
+   L + R sums, tongueOut moves the tongue forward out of the mouth).
+
+Inner mouth policy: with no oral geometry in the input, the procedural mouth is inserted
+(``--no-mouth`` turns that off). With oral geometry, it is kept and jaw-coupled. With
+``replace_mouth``, ours is inserted as well, and the input's parts still follow the jaw (their
+arrays must stay byte-identical, so they cannot be deleted; hide them in your DCC tool if they
+overlap ours).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from toporig_cli.controls import ARKIT_NAMES, GAZE, ICT_NAMES, LEARNED, arkit_sources
+from toporig_cli.core.asset import Asset
+from toporig_cli.core.weld import WeldedMesh, weld
+from toporig_cli.errors import InputError, LandmarkError
+from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet, load_landmarks_file
+from toporig_cli.model.network import TopoRigNet
+from toporig_cli.rig.targets import ExtraPrimitive, RigResult
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RigOptions:
+    """What ``rig_asset`` makes (the CLI's flags; defaults are the CLI's defaults).
+
+    Attributes:
+        names: "ict" (53 targets, ICT names) or "arkit" (Apple's 52).
+        gaze: add the 8 eyeLook targets (rigid eyeball rotation).
+        mouth: insert the procedural inner mouth when the input has none.
+        replace_mouth: insert ours even when the input has oral geometry.
+        controls: ICT names to keep (None: all); with "arkit" an ARKit shape is written when
+            any of its sources is kept.
+        gaze_max_deg: {"up", "down", "in", "out"} -> degrees (None: ``gaze.DEFAULT_GAZE_MAX_DEG``).
+        landmarks_path: a landmarks JSON (``toporig-landmarks/1`` or a 478 x 3 list) to use
+            instead of detection.
+        up, forward: (3,) head axes, when known (skips the orientation search).
+        device: torch device for the network.
+        chunk: controls decoded per network call (None: from the vertex count).
+    """
+
+    names: str = "ict"
+    gaze: bool = True
+    mouth: bool = True
+    replace_mouth: bool = False
+    controls: tuple[str, ...] | None = None
+    gaze_max_deg: dict[str, float] | None = None
+    landmarks_path: Path | None = None
+    up: np.ndarray | None = None
+    forward: np.ndarray | None = None
+    device: str = "cpu"
+    chunk: int | None = None
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------------------------
+# Landmarks from a file.
+
+
+def anchor_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                  candidates: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest surface point of each landmark: (L, 3) points (NaN = missing) -> face (L,) int64
+    (-1 where missing), bary (L, 3), projected points (L, 3).
+
+    Candidate faces are the ``candidates`` nearest by centroid (cKDTree); the exact closest
+    point on each (``trimesh.triangles.closest_point``) decides. Vectorized over L x candidates.
+    """
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64)
+    n = len(pts)
+    face = np.full(n, -1, np.int64)
+    bary = np.zeros((n, 3))
+    out = np.full((n, 3), np.nan)
+    ok = np.isfinite(pts).all(1)
+    if not ok.any() or len(faces) == 0:
+        return face, bary, out
+    tri = vertices[faces]
+    k = min(candidates, len(faces))
+    _, cand = cKDTree(tri.mean(1)).query(pts[ok], k=k)
+    cand = np.asarray(cand).reshape(ok.sum(), k)
+    q = np.repeat(pts[ok], k, axis=0)
+    closest = trimesh.triangles.closest_point(tri[cand.ravel()], q)
+    dist = np.linalg.norm(closest - q, axis=1).reshape(-1, k)
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(len(best))
+    f = cand[rows, best]
+    p = closest.reshape(-1, k, 3)[rows, best]
+    b = trimesh.triangles.points_to_barycentric(tri[f], p)
+    b = np.clip(b, 0.0, 1.0)
+    b /= np.maximum(b.sum(1, keepdims=True), 1e-12)
+    face[ok], bary[ok], out[ok] = f, b, np.einsum("nk,nkc->nc", b, tri[f])
+    return face, bary, out
+
+
+def axes_from_landmarks(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Estimate (up, forward) from MediaPipe points: up = chin (152) -> forehead (10), the
+    subject's left = right-eye outer corner (33) -> left-eye outer corner (263), forward =
+    left x up (so that left = up x forward)."""
+    p = np.asarray(points, np.float64)
+    need = [10, 152, 33, 263]
+    if not np.isfinite(p[need]).all():
+        raise LandmarkError("landmarks file: up/forward are not given and landmarks 10, 152, "
+                            "33, 263 (forehead, chin, eye corners) are missing to estimate them")
+    up = p[10] - p[152]
+    up /= np.linalg.norm(up)
+    left = p[263] - p[33]
+    left -= (left @ up) * up
+    left /= np.linalg.norm(left)
+    fwd = np.cross(left, up)
+    return up, fwd / np.linalg.norm(fwd)
+
+
+def landmarks_from_file(path: Path, mesh: WeldedMesh, up: np.ndarray | None = None,
+                        forward: np.ndarray | None = None) -> LandmarkSet:
+    """A user's landmarks re-anchored onto ``mesh`` (closest surface point); axes from the
+    arguments, else the JSON's ``up``/``forward``, else estimated (``axes_from_landmarks``)."""
+    points, obj = load_landmarks_file(path)
+    face, bary, on_surface = anchor_points(mesh.vertices, mesh.faces, points)
+    if (face >= 0).sum() < 10:
+        raise LandmarkError(f"{path}: fewer than 10 usable landmarks")
+    diag = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+    off = np.linalg.norm(on_surface - points, axis=1)
+    far = np.isfinite(off) & (off > 0.05 * diag)
+    if far.mean() > 0.5:
+        raise LandmarkError(f"{path}: most landmarks lie far from the mesh surface "
+                            f"(median {np.nanmedian(off):.3g}; is it another head or unit?)")
+
+    def vec(key: str, given: np.ndarray | None) -> np.ndarray | None:
+        if given is not None:
+            return np.asarray(given, np.float64)
+        v = obj.get(key)
+        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v):
+            a = np.asarray(v, np.float64)
+            return a / np.linalg.norm(a) if np.linalg.norm(a) > 0 else None
+        return None
+
+    u, f = vec("up", up), vec("forward", forward)
+    if u is None or f is None:
+        eu, ef = axes_from_landmarks(on_surface)
+        u = eu if u is None else u
+        f = ef if f is None else f
+    f = f - (f @ u) * u
+    f /= np.linalg.norm(f)
+    heights = mesh.vertices @ u
+    conf = np.asarray(obj.get("confidence", [1.0] * NUM_LANDMARKS), np.float64)
+    if conf.shape != (NUM_LANDMARKS,):
+        conf = np.ones(NUM_LANDMARKS)
+    return LandmarkSet(points=on_surface, face=face, bary=bary,
+                       confidence=np.where(face >= 0, np.clip(conf, 0, 1), 0.0), up=u,
+                       forward=f, head_height=float(np.ptp(heights)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Target names.
+
+
+def output_plan(opts: RigOptions) -> tuple[tuple[str, ...], list[tuple[str, ...]]]:
+    """Output names and, per name, the ICT controls summed into it (() = tongueOut)."""
+    keep = set(opts.controls) if opts.controls is not None else set(ICT_NAMES)
+    if not opts.gaze:
+        keep -= set(GAZE)
+    if opts.names == "ict":
+        names = tuple(n for n in ICT_NAMES if n in keep)
+        return names, [(n,) for n in names]
+    if opts.names != "arkit":
+        raise InputError(f"--names must be ict or arkit, got {opts.names!r}")
+    names, sources = [], []
+    for a in ARKIT_NAMES:
+        src = arkit_sources(a)
+        if src and not (set(src) & keep):
+            continue
+        if not src and opts.controls is not None and a not in opts.controls:
+            continue
+        names.append(a)
+        sources.append(tuple(s for s in src if s in keep))
+    return tuple(names), sources
+
+
+# ---------------------------------------------------------------------------------------------
+# The rig.
+
+
+def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, *,
+              meta: dict | None = None, welded: WeldedMesh | None = None,
+              landmarks: LandmarkSet | None = None) -> tuple[RigResult, WeldedMesh, LandmarkSet]:
+    """Rig one loaded asset (see the module docstring for the stages).
+
+    Args:
+        asset: from ``io.load_asset``.
+        net: the network (``model.checkpoint.load_weights``), on ``options.device``.
+        options: ``RigOptions``.
+        meta: the weights' sidecar (for ``train_config.fourier``).
+        welded, landmarks: reuse precomputed ones.
+    Returns:
+        (RigResult with (K, V, 3) welded deltas and the added parts, the welded mesh, the
+        landmarks). Raises LandmarkError when no face is found.
+    """
+    from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
+    from toporig_cli.rig import gaze as gz
+    from toporig_cli.rig import mouth as mo
+    from toporig_cli.rig.predict import fourier_from_meta, predict_displacements
+    from toporig_cli.rig.procedural_mouth import build_inner_mouth
+
+    opts = options or RigOptions()
+    timer = _Timer()
+    info: dict = {}
+    names, sources = output_plan(opts)
+    with timer("weld"):
+        mesh = welded if welded is not None else weld(asset)
+    with timer("landmarks"):
+        if landmarks is not None:
+            lm = landmarks
+            info["landmarks"] = "given"
+        elif opts.landmarks_path is not None:
+            lm = landmarks_from_file(Path(opts.landmarks_path), mesh, opts.up, opts.forward)
+            info["landmarks"] = f"file {opts.landmarks_path}"
+        else:
+            lm = detect_asset_landmarks(asset, mesh, up=opts.up, forward=opts.forward).landmarks
+            info["landmarks"] = "detected"
+        info["landmarks_found"] = int(lm.valid.sum())
+    up, forward = lm.up, lm.forward
+    v_count = len(mesh.vertices)
+
+    with timer("eyes"):
+        eyes: list = []
+        try:  # eyes are found even without gaze targets: they must stay rigid
+            colors = gz.source_iris_colors(asset_shading(asset, mesh), mesh.faces, lm)
+            eyes = gz.find_eyes(mesh, lm, source_colors=colors)
+        except LandmarkError as exc:
+            log.warning("%s: no eyes: %s", asset.path, exc)
+        eye_ids = (np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)
+                   if eyes else np.zeros(0, np.int64))
+        info["eyes"] = [{"side": e.side, "inserted": bool(e.fused), "radius": float(e.radius),
+                         "vertices": int(len(e.vertices)), "fit_rms": float(e.fit_rms),
+                         "extras": [x.name for x in e.extras]} for e in eyes]
+    with timer("mouth_detect"):
+        eye_comps = tuple(int(c) for e in eyes for c in e.components)
+        try:
+            oral = mo.find_oral_geometry(mesh, lm, exclude_components=eye_comps)
+        except LandmarkError as exc:
+            log.warning("%s: no mouth landmarks: %s", asset.path, exc)
+            oral = None
+        if oral is not None:
+            oral_ids = np.setdiff1d(oral.vertices, eye_ids)
+            keep = np.isin(oral.vertices, oral_ids)
+            oral_weight = oral.jaw_weight[keep]
+            oral_ids = oral.vertices[keep]
+        else:
+            oral_ids, oral_weight = np.zeros(0, np.int64), np.zeros(0)
+
+    learned_needed = sorted({s for src in sources for s in src if s in LEARNED},
+                            key=ICT_NAMES.index)
+    jaw_needed = sorted(set(learned_needed) | set(mo.JAW_CONTROLS), key=ICT_NAMES.index)
+    with timer("features"):
+        from toporig_cli.model.inputs import mesh_inputs
+
+        inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, up, forward)
+    with timer("network"):
+        learned = predict_displacements(net, mesh.vertices, mesh.faces, lm.points, up, forward,
+                                        jaw_needed, chunk_vertices=opts.chunk,
+                                        device=opts.device, fourier=fourier_from_meta(meta or {}),
+                                        inputs=inputs)
+    del inputs
+    row = {c: i for i, c in enumerate(jaw_needed)}
+
+    with timer("post"):
+        learned[:, eye_ids] = 0.0
+        # lower-jaw rigid motion of every learned control (identity for non-jaw controls)
+        try:
+            neutral_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm,
+                                                 exclude_vertices=oral_ids)
+            moved_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm, deltas=learned,
+                                               exclude_vertices=oral_ids)
+            tt = mo.teeth_targets(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
+                                  neutral_jaw, moved_jaw, controls=list(jaw_needed))
+            rot, trans = tt.rotations, tt.translations
+        except LandmarkError as exc:
+            log.warning("%s: jaw coupling off: %s", asset.path, exc)
+            rot = np.tile(np.eye(3), (len(jaw_needed), 1, 1))
+            trans = np.zeros((len(jaw_needed), 3))
+        if len(oral_ids):
+            learned[:, oral_ids] = mo.rigid_deltas(mesh.vertices[oral_ids], rot, trans,
+                                                   oral_weight).astype(np.float32)
+        extras: list[ExtraPrimitive] = []
+        mouth_parts: list[ExtraPrimitive] = []
+        has_oral = oral is not None and not oral.empty
+        info["mouth"] = ("kept" if has_oral else "none")
+        if (opts.mouth and not has_oral) or opts.replace_mouth:
+            try:
+                mouth_parts = build_inner_mouth(lm, up, forward)
+                info["mouth"] = "inserted" + (" (input's kept, jaw-coupled)" if has_oral else "")
+            except LandmarkError as exc:
+                log.warning("%s: no inner mouth: %s", asset.path, exc)
+        if has_oral:
+            info["oral_parts"] = {k: int(len(getattr(oral, k))) for k in
+                                  ("upper_teeth", "lower_teeth", "tongue", "bag", "mixed")}
+
+        # per-name deltas
+        k = len(names)
+        deltas = np.zeros((k, v_count, 3), np.float32)
+        eye_extras = [(e_i, x_i, x) for e_i, e in enumerate(eyes)
+                      for x_i, x in enumerate(e.extras)]
+        extra_d = [np.zeros((k, len(x.positions), 3)) for _, x in eye_extras]
+        mouth_d = [np.zeros((k, len(x.positions), 3)) for x in mouth_parts]
+        jaw_r = np.tile(np.eye(3), (k, 1, 1))
+        jaw_t = np.zeros((k, 3))
+        gaze_cache = {}
+        for e_i, e in enumerate(eyes):
+            welded_g, extra_g = gz.eye_gaze_targets(e, mesh.vertices, up, forward,
+                                                    opts.gaze_max_deg)
+            gaze_cache[e_i] = (welded_g, extra_g)
+        tongue_src = None
+        for j, (name, src) in enumerate(zip(names, sources)):
+            if not src and name == "tongueOut":
+                tongue_src = j
+                continue
+            for s in src:
+                if s in GAZE:
+                    for e_i, e in enumerate(eyes):
+                        welded_g, extra_g = gaze_cache[e_i]
+                        if s in welded_g:
+                            deltas[j, e.vertices] += welded_g[s].astype(np.float32)
+                        for n_i, (ee, x_i, x) in enumerate(eye_extras):
+                            if ee == e_i and s in extra_g[x_i]:
+                                extra_d[n_i][j] += extra_g[x_i][s]
+                    continue
+                deltas[j] += learned[row[s]]
+                if mouth_parts:
+                    r_, t_ = rot[row[s]], trans[row[s]]
+                    for m_i, x in enumerate(mouth_parts):
+                        mouth_d[m_i][j] += mo.rigid_deltas(x.positions, r_[None], t_[None],
+                                                           x.jaw_weight)[0]
+            if len(src) == 1 and src[0] in row:
+                jaw_r[j], jaw_t[j] = rot[row[src[0]]], trans[row[src[0]]]
+        if tongue_src is not None:
+            lip_front = lm.points[0]
+            tongue_parts = [i for i, x in enumerate(mouth_parts) if x.role == "tongue"]
+            if tongue_parts:
+                for i in tongue_parts:
+                    mouth_d[i][tongue_src] = mo.tongue_out_target(mouth_parts[i].positions, up,
+                                                                  forward, lip_front)
+            elif has_oral and len(oral.tongue):
+                deltas[tongue_src, oral.tongue] = mo.tongue_out_target(
+                    mesh.vertices[oral.tongue], up, forward, lip_front)
+            else:
+                info["tongueOut"] = "no tongue: the target is empty"
+        for (_, _, x), d in zip(eye_extras, extra_d):
+            x.deltas = d.astype(np.float32)
+            extras.append(x)
+        for x, d in zip(mouth_parts, mouth_d):
+            x.deltas = d.astype(np.float32)
+            extras.append(x)
+    del learned
+    result = RigResult(names=names, controls=tuple(s[0] if s else n for n, s in
+                                                   zip(names, sources)),
+                       deltas=deltas, extras=extras, eye_vertices=eye_ids,
+                       oral_vertices=oral_ids.astype(np.int64), jaw_rotations=jaw_r,
+                       jaw_translations=jaw_t, timings=timer.timings, info=info)
+    return result, mesh, lm
+
+
+def write_rig(asset: Asset, mesh: WeldedMesh, result: RigResult, out: Path,
+              validate: bool = True) -> dict:
+    """Write the rig as glTF/GLB (``export.gltf.write_gltf``), then run the Khronos validator
+    when it is installed. Returns {"files": [...], "validator": {...} or None}; timings go to
+    ``result.timings["export"]`` / ``["validate"]``."""
+    from toporig_cli.export.gltf import write_gltf
+
+    t0 = time.perf_counter()
+    targets = mesh.scatter(result.deltas)
+    files = write_gltf(asset, targets, list(result.names), out, extra_primitives=result.extras,
+                       welded=mesh)
+    result.timings["export"] = time.perf_counter() - t0
+    report = None
+    if validate:
+        from toporig_cli.export.validate import ValidatorMissing, count_errors, validate_gltf
+
+        t0 = time.perf_counter()
+        try:
+            rep = validate_gltf(files[0])
+            report = {"errors": count_errors(rep),
+                      "warnings": int(rep.get("issues", {}).get("numWarnings", 0))}
+        except ValidatorMissing:
+            report = None
+        result.timings["validate"] = time.perf_counter() - t0
+    return {"files": [str(f) for f in files], "validator": report}
+
+
+@dataclass
+class RigRun:
+    """One ``rig_file`` run: outputs, counts, timings (for the CLI's summary table)."""
+
+    input: Path
+    output: Path
+    targets: int = 0
+    vertices: int = 0
+    faces: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    validator: dict | None = None
+    info: dict = field(default_factory=dict)
+    files: list[str] = field(default_factory=list)
+    preview: Path | None = None
+
+
+def rig_file(path: Path, out: Path, net: TopoRigNet, options: RigOptions | None = None, *,
+             meta: dict | None = None, preview: Path | None = None, heatmap: bool = False,
+             validate: bool = True) -> RigRun:
+    """load -> ``rig_asset`` -> ``write_rig`` (-> contact sheet), all timed."""
+    from toporig_cli.io import load_asset
+
+    start = time.perf_counter()
+    asset = load_asset(path)
+    t_load = time.perf_counter() - start
+    result, mesh, lm = rig_asset(asset, net, options, meta=meta)
+    written = write_rig(asset, mesh, result, out, validate=validate)
+    timings = {"load": t_load, **result.timings}
+    if preview is not None:
+        from toporig_cli.core.files import atomic_write_bytes
+        from toporig_cli.landmarks.pipeline import asset_shading, encode_png
+        from toporig_cli.rig.preview import rig_contact_sheet
+
+        t0 = time.perf_counter()
+        sheet = rig_contact_sheet(mesh, result, lm, shading=asset_shading(asset, mesh),
+                                  heatmap=heatmap, title=Path(path).name)
+        atomic_write_bytes(preview, encode_png(sheet))
+        timings["preview"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - start
+    return RigRun(input=Path(path), output=Path(out), targets=result.num_targets,
+                  vertices=asset.num_vertices, faces=asset.num_triangles, timings=timings,
+                  validator=written["validator"], info=result.info, files=written["files"],
+                  preview=preview)

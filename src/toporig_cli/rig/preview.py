@@ -1,0 +1,130 @@
+"""Labelled contact sheets of a rig: the neutral and every target, rendered on the CPU.
+
+Dimension letters: K targets, V welded vertices, F faces, H x W pixels of one cell.
+
+Each cell is ``landmarks.render`` of the deformed head (welded mesh + added parts) at weight 1,
+seen from the front and framed on the face; with ``heatmap`` the head is coloured by the
+displacement magnitude of that target (dark blue 0 -> red at the cell's maximum, printed in the
+label).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from toporig_cli.landmarks.render import (DEFAULT_BASE_COLOR, RayTarget, frame_mesh, render,
+                                          render_heatmap_colors)
+
+CELL = 256
+COLUMNS = 8
+LABEL_H = 22
+
+
+def contact_sheet(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
+                  names: Sequence[str], up: np.ndarray, forward: np.ndarray, *,
+                  focus: np.ndarray | None = None, vertex_colors: np.ndarray | None = None,
+                  uv: np.ndarray | None = None, texture: np.ndarray | None = None,
+                  heatmap: bool = False, cell: int = CELL, columns: int = COLUMNS,
+                  title: str | None = None, unit_scale: float | None = None) -> np.ndarray:
+    """Render the neutral plus each of K targets into one labelled grid.
+
+    Args:
+        vertices: (V, 3) neutral positions; faces: (F, 3).
+        deltas: (K, V, 3) displacements; names: (K,) labels.
+        up, forward: (3,) head axes (the camera looks at the face).
+        focus: (N, 3) points to frame (default: all vertices), e.g. the landmarks.
+        vertex_colors: (V, 3|4) colours; uv (F, 3, 2) per-corner + texture (H, W, 3): see
+            ``render``.
+        heatmap: colour each cell by |delta| instead.
+        unit_scale: multiply magnitudes by this for the heat-map labels (None: no number).
+    Returns:
+        (rows * (cell + LABEL_H), columns * cell, 3) uint8 RGB.
+    """
+    import cv2
+
+    v0 = np.asarray(vertices, np.float64)
+    k = len(names)
+    cam = frame_mesh(v0, up, forward, width=cell, height=cell, margin=1.15, focus=focus)
+    labels = ["neutral"] + list(names)
+    rows = -(-(k + 1) // columns)
+    sheet = np.full((rows * (cell + LABEL_H), columns * cell, 3), 255, np.uint8)
+    top = 0
+    if title:
+        head = np.full((LABEL_H + 6, sheet.shape[1], 3), 255, np.uint8)
+        cv2.putText(head, title, (6, LABEL_H - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        sheet = np.concatenate([head, sheet])
+        top = head.shape[0]
+    for i, label in enumerate(labels):
+        d = np.zeros_like(v0) if i == 0 else np.asarray(deltas[i - 1], np.float64)
+        kwargs: dict = {}
+        if heatmap:
+            mag = np.linalg.norm(d, axis=1)
+            vmax = float(mag.max()) if i > 0 else 1.0
+            kwargs["vertex_colors"] = (render_heatmap_colors(mag, vmax=max(vmax, 1e-12))
+                                       if i > 0 else np.tile((DEFAULT_BASE_COLOR * 255)
+                                                             .astype(np.uint8), (len(v0), 1)))
+            if i > 0 and unit_scale is not None:
+                label = f"{label} {vmax * unit_scale:.1f}mm"
+        else:
+            kwargs = dict(vertex_colors=vertex_colors, uv=uv, texture=texture)
+        img = render(None, None, cam, target=RayTarget(v0 + d, faces), **kwargs).rgb
+        r, c = divmod(i, columns)
+        y, x = top + r * (cell + LABEL_H), c * cell
+        sheet[y + LABEL_H:y + LABEL_H + cell, x:x + cell] = img
+        cv2.putText(sheet, label, (x + 4, y + LABEL_H - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    return sheet
+
+
+def combined_mesh(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
+                  extras: Sequence, colors: np.ndarray | None = None,
+                  corner_uv: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The welded mesh plus added parts as one mesh: vertices (V', 3), faces (F', 3), deltas
+    (K, V', 3), RGBA colours (V', 4) and per-corner uv (F', 3, 2) (NaN on added parts)."""
+    vs, fs, ds = [np.asarray(vertices, np.float64)], [np.asarray(faces)], [deltas]
+    base = np.r_[DEFAULT_BASE_COLOR, 1.0]
+    cs = [np.asarray(colors, np.float64)[:, :4] if colors is not None and colors.shape[1] >= 4
+          else (np.c_[colors, np.ones(len(colors))] if colors is not None
+                else np.tile(base, (len(vertices), 1)))]
+    off = len(vertices)
+    k = deltas.shape[0]
+    for x in extras:
+        vs.append(np.asarray(x.positions, np.float64))
+        fs.append(np.asarray(x.triangles) + off)
+        ds.append(x.deltas if x.deltas is not None else np.zeros((k, len(x.positions), 3)))
+        cs.append(np.asarray(x.colors, np.float64) if x.colors is not None
+                  else np.tile(np.asarray(x.base_color, np.float64), (len(x.positions), 1)))
+        off += len(x.positions)
+    uv = None
+    if corner_uv is not None:
+        extra_f = sum(len(x.triangles) for x in extras)
+        uv = np.concatenate([corner_uv, np.full((extra_f, 3, 2), np.nan)])
+    return (np.concatenate(vs), np.concatenate(fs), np.concatenate(ds, axis=1),
+            np.concatenate(cs), uv)
+
+
+def rig_contact_sheet(mesh, result, landmarks, shading: dict | None = None,
+                      heatmap: bool = False, names: Sequence[str] | None = None,
+                      title: str | None = None) -> np.ndarray:
+    """Contact sheet of a ``RigResult`` on its welded mesh (+ added parts), optionally only the
+    targets in ``names``."""
+    shading = shading or {}
+    sel = [i for i, n in enumerate(result.names) if names is None or n in names]
+    v, f, d, col, uv = combined_mesh(mesh.vertices, mesh.faces, result.deltas[sel],
+                                     [_subset(x, sel) for x in result.extras],
+                                     shading.get("vertex_colors"), shading.get("uv"))
+    tex = shading.get("texture") if uv is not None else None
+    focus = landmarks.points[landmarks.valid] if landmarks is not None else None
+    return contact_sheet(v, f, d, [result.names[i] for i in sel], landmarks.up,
+                         landmarks.forward, focus=focus, vertex_colors=col, uv=uv, texture=tex,
+                         heatmap=heatmap, title=title)
+
+
+def _subset(extra, sel: list[int]):
+    from dataclasses import replace
+
+    return replace(extra, deltas=None if extra.deltas is None else extra.deltas[sel])
