@@ -64,16 +64,15 @@ def main() -> None:
         sys.exit(130)
     except SystemExit:
         raise
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        sys.exit(1)
     except Exception as exc:  # noqa: BLE001 - the last line of defence against tracebacks
-        import click
-
-        if isinstance(exc, click.exceptions.Exit):
+        show = getattr(exc, "show", None)  # usage errors of Typer's bundled click
+        if callable(show) and hasattr(exc, "exit_code"):
+            show()
             sys.exit(exc.exit_code)
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        if isinstance(exc, click.exceptions.Abort):
-            sys.exit(1)
         if os.environ.get("TOPORIG_DEBUG"):
             raise
         console_err.print(f"[bold red]internal error:[/] {type(exc).__name__}: {exc} "

@@ -31,6 +31,8 @@ def train_cli(
     lr: Annotated[Optional[float], typer.Option(help="Peak learning rate (default 5e-4).")] = None,
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = _DEFAULTS.device,
     seed: Annotated[int, typer.Option()] = _DEFAULTS.seed,
+    threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: all).",
+                                                   min=1)] = None,
     max_minutes: Annotated[Optional[float], typer.Option(help="Stop after this much training time.")] = None,
     streams: Annotated[str, typer.Option(help="Comma list of streams: ict,transfer (ablations).")] = "ict,transfer",
     data_fraction: Annotated[float, typer.Option(help="Fraction of training identities (ablations).",
@@ -52,7 +54,7 @@ def train_cli(
     from toporig_cli.train.report import plot_curves
 
     cfg = TrainConfig(data=data, out=out, stage=stage, init=init, epochs=epochs, batch=batch,
-                      vertex_budget=vertex_budget, width=width, lr=lr, device=device, seed=seed,
+                      vertex_budget=vertex_budget, width=width, lr=lr, device=device, seed=seed, threads=threads,
                       max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),
                       data_fraction=data_fraction, landmarks=not no_landmarks,
                       fourier=not no_fourier, resume=resume)

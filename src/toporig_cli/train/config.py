@@ -22,6 +22,7 @@ class TrainConfig:
     clip: float = 1.0
     seed: int = 0
     device: str = "cpu"
+    threads: int | None = None  # torch CPU threads; 1 is fastest on a loaded machine
     width: int = 128
     val_meshes: int = 12
     checkpoint_minutes: float = 3.0

@@ -98,8 +98,9 @@ def validate(net: TopoRigNet, meshes: list[TrainingMesh], cfg: TrainConfig) -> d
     return out
 
 
-def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
-    return lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
+def cosine_lr(progress: float, lr: float, lr_min: float) -> float:
+    """Cosine decay from ``lr`` to ``lr_min`` over training progress in [0, 1]."""
+    return lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
 
 
 def _dist_info() -> tuple[int, int]:
@@ -144,6 +145,8 @@ def train(cfg: TrainConfig, on_progress=None) -> dict:
     rank, world = _dist_info()
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed + 1000 * rank)
     out = Path(cfg.out)
@@ -173,13 +176,17 @@ def train(cfg: TrainConfig, on_progress=None) -> dict:
     meta = {"train_config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
             "controls": manifest["controls"], "data": {"manifest_hash": manifest.get("hashes"),
                                                         "settings": manifest.get("settings")}}
-    log = open(out / "log.jsonl", "a") if rank == 0 else None
+    log = open(out / "log.jsonl", "a", buffering=1) if rank == 0 else None  # line-buffered
     start, last_ckpt = time.time() - state["elapsed_s"], time.time()
     net.train()
     while state["step"] < total:
         step = state["step"]
+        # With a time budget the schedule follows whichever runs out first, steps or minutes.
+        progress_ = step / total
+        if cfg.max_minutes:
+            progress_ = max(progress_, (time.time() - start) / (60 * cfg.max_minutes))
         for g in opt.param_groups:
-            g["lr"] = cosine_lr(step, total, cfg.learning_rate, cfg.lr_min)
+            g["lr"] = cosine_lr(progress_, cfg.learning_rate, cfg.lr_min)
         pick = int(rng.integers(len(train_set)))
         mesh = train_set[pick]
         supervised = np.flatnonzero(mesh.supervised)
