@@ -182,52 +182,35 @@ class FitTransfer(Method):
 
 
 class TopoRigMethod(Method):
-    """The trained network on one head: features, one shared encoding, AU-chunked decoding.
+    """The trained network on one head (``rig.predict.predict_displacements``: features, one
+    shared encoding, control-chunked decoding).
 
     Args:
         weights: a ``.safetensors`` file with its ``.json`` sidecar; None: the bundled weights.
-        vertex_budget: vertex x control queries per decoder pass (bounds memory).
     """
 
     name = "toporig"
 
-    def __init__(self, weights: Path | None = None, device: str = "cpu",
-                 vertex_budget: int = 200_000) -> None:
+    def __init__(self, weights: Path | None = None, device: str = "cpu") -> None:
         from toporig_cli.model.checkpoint import load_weights
 
         self.net, self.meta = load_weights(weights, device)
         self.net.eval()
         self.weights = weights
         self.device = device
-        self.vertex_budget = vertex_budget
         cfg = self.meta.get("train_config", {}) or {}
         self.use_landmarks = bool(cfg.get("landmarks", True))
         self.fourier = bool(cfg.get("fourier", True))
 
     def predict(self, head: Head, controls: tuple[str, ...]) -> np.ndarray:
-        import torch
+        from toporig_cli.rig.predict import predict_displacements
 
-        from toporig_cli.features.landmark_features import FOURIER_BANDS
-        from toporig_cli.model.inputs import mesh_inputs
-
-        kidx = _ict_indices(controls)
+        _ict_indices(controls)
         lmk = head.landmarks if self.use_landmarks else None
-        inputs = mesh_inputs(np.asarray(head.vertices, np.float64), np.asarray(head.faces),
-                             lmk, head.up, head.forward)
-        z = inputs.z.clone()
-        if not self.fourier:
-            z[:, -6 * FOURIER_BANDS:] = 0.0
-        z, adj = z.to(self.device), inputs.adjacency.to(self.device)
-        eye = torch.eye(ctl.NUM_CONTROLS, device=self.device)
-        chunk = max(1, self.vertex_budget // max(1, len(head.vertices)))
-        out = []
-        with torch.no_grad():
-            enc = self.net.encode(z, adj)
-            for i in range(0, len(kidx), chunk):
-                c = eye[torch.tensor(kidx[i:i + chunk], device=self.device)]
-                out.append(self.net.decode(enc, adj, c).cpu().numpy())
-        pred = np.concatenate(out) if out else np.zeros((0, len(head.vertices), 3), np.float32)
-        return inputs.to_world(pred.astype(np.float64)).astype(np.float32)
+        return predict_displacements(self.net, np.asarray(head.vertices, np.float64),
+                                     np.asarray(head.faces, np.int64), lmk, head.up,
+                                     head.forward, tuple(controls), device=self.device,
+                                     fourier=self.fourier)
 
 
 def parse_methods(spec: str | None) -> tuple[str, ...]:
