@@ -6,7 +6,8 @@ The known answer is ICT's deltas at the remeshed vertices by closest-point baryc
 interpolation on the identity's triangles. Errors are in mm at 240 mm head height (extent of
 the remeshed neutral along its up axis), per control on vertices whose reference displacement
 exceeds 0.01 mm, then averaged over the 45 learned controls; the zero-displacement baseline is
-scored on the same mask.
+scored on the same mask. ``normal_ref_*`` use a reference whose closest point must face the
+same way as the vertex (so a vertex on one lip never reads the other where the lips touch).
 
     python benchmarks/bench_transfer.py --identities 3 [--landmarks detect|exact68] [--out r.json]
 """
@@ -24,8 +25,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from fitting_cases import (random_similarity, reference_deltas, region_mesh,  # noqa: E402
-                           remesh, score)
+from fitting_cases import (random_similarity, reference_deltas,  # noqa: E402
+                           reference_deltas_normal, region_mesh, remesh, score)
 
 from toporig_cli import controls  # noqa: E402
 from toporig_cli.data import fitting as F  # noqa: E402
@@ -65,11 +66,18 @@ def main() -> None:
         t_det = time.perf_counter() - t0
         res = F.fit_and_transfer(tv, rf, lm, ict, names, template_anchors=anchors)
         t_all = time.perf_counter() - t0
-        s = score(sim.inverse().apply_vectors(res.deltas), ref, 240.0 / np.ptp(rv[:, 1]))
+        pred = sim.inverse().apply_vectors(res.deltas)
+        s = score(pred, ref, 240.0 / np.ptp(rv[:, 1]))
+        ref_n = reference_deltas_normal(v, f, ict.expressions[kidx][:, ids].astype(np.float64),
+                                        rv, F.vertex_normals(rv, rf))
+        sn = score(pred, ref_n, 240.0 / np.ptp(rv[:, 1]))
         row = {"identity": i, "vertices": len(rv), "edge_cm": edges[i % len(edges)],
                "mae_mm": float(np.nanmean(s["mae"])), "q95_mm": float(np.nanmean(s["q95"])),
                "zero_mae_mm": float(np.nanmean(s["zero_mae"])),
                "zero_q95_mm": float(np.nanmean(s["zero_q95"])),
+               "normal_ref_mae_mm": float(np.nanmean(sn["mae"])),
+               "normal_ref_q95_mm": float(np.nanmean(sn["q95"])),
+               "normal_ref_zero_mae_mm": float(np.nanmean(sn["zero_mae"])),
                "detect_s": t_det, "fit_transfer_s": res.timings["total"], "total_s": t_all}
         rows.append(row)
         per_control.append(s["mae"])

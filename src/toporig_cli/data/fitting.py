@@ -41,7 +41,7 @@ import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from toporig_cli import controls
+from toporig_cli import controls as ctl
 from toporig_cli.errors import InputError, LandmarkError
 
 log = logging.getLogger(__name__)
@@ -217,6 +217,41 @@ def seam_labels(points: np.ndarray, landmarks: np.ndarray, up: np.ndarray,
     return labels
 
 
+def near_seams(points: np.ndarray, landmarks: np.ndarray,
+               seams: dict[str, tuple[Sequence[int], Sequence[int]]],
+               radius: dict[str, float]) -> np.ndarray:
+    """(P,) bool: points within ``radius`` of any seam curve (see ``seam_labels``)."""
+    near = np.zeros(len(points), bool)
+    for name, (upper, lower) in seams.items():
+        mid = 0.5 * (landmarks[list(upper)] + landmarks[list(lower)])
+        if np.isfinite(mid).all():
+            near |= cKDTree(_densify(mid)).query(points)[0] < radius[name]
+    return near
+
+
+def boundary_edges(faces: np.ndarray) -> np.ndarray:
+    """(B, 2) int64 edges used by exactly one triangle of (F, 3)."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(e, axis=0, return_counts=True)
+    return uniq[count == 1]
+
+
+def sample_boundary(vertices: np.ndarray, faces: np.ndarray, per_edge: int = 4
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Points along boundary edges ((B * per_edge, 3)) and the vertex normals interpolated
+    there (unit, same shape)."""
+    be = boundary_edges(faces)
+    if len(be) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    vn = vertex_normals(vertices, faces)
+    t = (np.arange(per_edge) / per_edge)[None, :, None]
+    pts = vertices[be[:, :1]] * (1 - t) + vertices[be[:, 1:]] * t
+    nrm = vn[be[:, :1]] * (1 - t) + vn[be[:, 1:]] * t
+    nrm = nrm.reshape(-1, 3)
+    return pts.reshape(-1, 3), nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True),
+                                                1e-12)
+
+
 def compatible_query(query: np.ndarray, query_normals: np.ndarray, query_labels: np.ndarray,
                      points: np.ndarray, normals: np.ndarray, labels: np.ndarray, k: int = 8,
                      min_dot: float = 0.3, trees: dict | None = None
@@ -264,11 +299,18 @@ class FitConfig:
     w_surf: float = 1.0
     w_rev: float = 0.3
     rev_samples: int = 40_000
-    w_lm: float = 5.0
-    w_prop: float = 2.0
+    w_lm: float = 0.5
+    w_prop: float = 0.5
     """Weight of the spread landmark residual; multiplied by ``prop_decay`` every solve."""
+    landmark_outlier: float = 3.0
+    """Landmarks whose residual after alignment exceeds this multiple of the median are not
+    used by the fit."""
     prop_decay: float = 0.5
     prop_sigma: float = 1.5
+    w_boundary: float = 5.0
+    """Weight pulling template mesh borders near the lip/eye seams (mouth and eye openings) to
+    the target's borders there, when the target has any."""
+    boundary_max_dist: float = 0.6
     trim_percentile: float = 95.0
     max_dist: float = 3.0
     min_dot: float = 0.3
@@ -335,6 +377,15 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
         pick = rng.choice(len(pts), min(config.rev_samples, len(pts)), replace=False)
         samp[key] = (pts, nrm, lab, {}, pick)
 
+    # Opening borders (mouth, eyes): template border vertices near seams <-> target border.
+    tb = np.unique(boundary_edges(tri))
+    tb = tb[near_seams(template[tb], template_landmarks, seams, SEAM_RADIUS)]
+    bpts, bnrm = sample_boundary(target_vertices, target_faces)
+    keep_b = near_seams(bpts, target_landmarks, seams, SEAM_RADIUS) if len(bpts) else \
+        np.zeros(0, bool)
+    bpts, bnrm = bpts[keep_b], bnrm[keep_b]
+    btree = cKDTree(bpts) if len(bpts) and len(tb) and config.w_boundary > 0 else None
+
     v = template.copy()
     w_prop = config.w_prop
     for it, lam in enumerate(config.stiffness):
@@ -363,6 +414,15 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
             diag += config.w_rev * np.bincount(i[rok], minlength=n)
             for c in range(3):
                 rhs[:, c] += config.w_rev * np.bincount(i[rok], rp[rok, c], minlength=n)
+        if btree is not None:
+            bd, bj = btree.query(v[tb], k=4)
+            bok = np.einsum("bkc,bc->bk", bnrm[bj], vn[tb]) > config.min_dot
+            bok &= bd <= config.boundary_max_dist
+            first = np.argmax(bok, axis=1)
+            has = bok[np.arange(len(tb)), first]
+            hit = bj[np.arange(len(tb)), first][has]
+            diag[tb[has]] += config.w_boundary
+            rhs[tb[has]] += config.w_boundary * bpts[hit]
         # Landmarks: exact anchors plus their residual spread with a decaying Gaussian.
         if w_prop > 0 and len(lm_ids):
             resid = lm_p - np.einsum("lkc,lk->lc", v[lm_ids], lm_w)
@@ -507,25 +567,31 @@ def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
     return mask
 
 
-def _move_eyeballs(neutral: np.ndarray, fitted: np.ndarray, eyes: np.ndarray,
-                   sigma: float = 1.5) -> np.ndarray:
-    """Carry ICT eyeball vertices (E,) along with the fitted region: each eyeball (split by
-    the sign of x) translates by the Gaussian-weighted region displacement at its centre.
-    Returns (E, 3) positions."""
+def _carry_part(neutral: np.ndarray, fitted: np.ndarray, part: np.ndarray,
+                sigma: float = 1.5) -> np.ndarray:
+    """Carry an unfitted ICT part (vertex ids (E,), e.g. the eyeballs) along with the fitted
+    region: each side of it (split by the sign of x, so each eyeball moves on its own)
+    translates by the Gaussian-weighted region displacement at its centre. Returns (E, 3)."""
     disp = fitted - neutral[: len(fitted)]
-    out = neutral[eyes].copy()
-    for side in (neutral[eyes, 0] < 0, neutral[eyes, 0] >= 0):
+    out = neutral[part].copy()
+    for side in (neutral[part, 0] < 0, neutral[part, 0] >= 0):
         if not side.any():
             continue
-        c = neutral[eyes[side]].mean(0)
+        c = neutral[part[side]].mean(0)
         g = np.exp(-0.5 * ((neutral[: len(fitted)] - c) ** 2).sum(1) / sigma ** 2)
         out[side] += (g @ disp) / max(g.sum(), 1e-12)
     return out
 
 
+CARRIED_PARTS = (("eyeballs", (21451, 24590)), ("teeth", (17039, 21450)),
+                 ("gums_tongue", (14062, 17038)))
+"""Unfitted ICT parts that ride along with the fit and serve as transfer sources, one source
+group each, so a target's own eyeballs or teeth take ICT's eyeball or teeth motion."""
+
+
 def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
                      target_landmarks: Any, ict: Any,
-                     controls_: Sequence[str] = controls.LEARNED,
+                     controls: Sequence[str] = ctl.LEARNED,
                      template_anchors: TemplateAnchors | None = None,
                      fit_config: FitConfig = FitConfig(),
                      transfer_config: TransferConfig = TransferConfig(),
@@ -538,7 +604,7 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
         target_landmarks: a ``LandmarkSet`` or (L, 3) points (NaN where missing) that
             correspond to ``template_anchors``.
         ict: an ``ICTModel`` (neutral (N, 3) cm, triangles, expressions (53, N, 3)).
-        controls_: ICT names of the controls to transfer, in output order.
+        controls: ICT names of the controls to transfer, in output order.
         template_anchors: the same L landmarks on the ICT neutral; default: the cached
             MediaPipe-478 embedding of the ICT neutral (``ict_landmark_anchors``).
     Returns:
@@ -559,8 +625,8 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
     if pts.shape != (len(template_anchors.ids), 3):
         raise InputError(f"target landmarks have shape {pts.shape}, expected "
                          f"({len(template_anchors.ids)}, 3) to match the template")
-    names = tuple(controls_)
-    unknown = [n for n in names if n not in controls.ICT_NAMES]
+    names = tuple(controls)
+    unknown = [n for n in names if n not in ctl.ICT_NAMES]
     if unknown:
         raise InputError(f"unknown controls: {', '.join(unknown)}")
     seams = _seams_for(len(pts))
@@ -570,8 +636,6 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
     tris = np.asarray(ict.triangles, np.int64)
     tri = tris[(tris <= hi).all(1)]
     tmpl = neutral[: hi + 1]
-    eyes = np.arange(*_range(ict, "eyeballs", (21451, 24590)))
-    eye_tri = tris[np.isin(tris, eyes).all(1)]
 
     # 1. similarity: target -> ICT frame (all valid landmarks, trimmed).
     tmpl_lm = template_anchors.evaluate(neutral)
@@ -583,33 +647,47 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
     # 2. non-rigid fit (+ refinement) of the face/head region; landmarks off it (eye contour
     # hits on the eyeballs) only place seams.
     t1 = time.perf_counter()
+    # The alignment's trimming also drops landmarks where the identity differs most from ICT's
+    # (which the non-rigid fit needs); the fit only drops gross outliers.
     on_region = (template_anchors.ids <= hi).all(1)
-    fitted = fit_template(tmpl, tri, template_anchors, tmpl_lm, tv, faces, tlm,
-                          inliers & on_region, seams, fit_config)
+    resid = np.linalg.norm(tlm - tmpl_lm, axis=1)
+    ok = np.isfinite(resid)
+    fit_use = ok & on_region
+    if ok.any():
+        fit_use &= np.where(ok, resid, np.inf) <= fit_config.landmark_outlier * np.median(
+            resid[ok])
+    fitted = fit_template(tmpl, tri, template_anchors, tmpl_lm, tv, faces, tlm, fit_use,
+                          seams, fit_config)
     timings["fit"] = time.perf_counter() - t1
 
     # 3. blendshape-preserving identity deformation: the fitted neutral keeps ICT's deltas.
     t2 = time.perf_counter()
-    kidx = [controls.ICT_NAMES.index(n) for n in names]
+    kidx = [ctl.ICT_NAMES.index(n) for n in names]
     expr = np.asarray(ict.expressions, np.float32)[kidx]
     full = neutral.copy()
     full[: hi + 1] = fitted
-    full[eyes] = _move_eyeballs(neutral, fitted, eyes)
-    src_ids = np.concatenate([np.arange(hi + 1), eyes])
+    src_ids, src_nrm, src_group = [np.arange(hi + 1)], [vertex_normals(full, tri)[: hi + 1]], \
+        [np.zeros(hi + 1, np.int64)]
+    for g, (part, default) in enumerate(CARRIED_PARTS, start=1):
+        ids = np.arange(*_range(ict, part, default))
+        full[ids] = _carry_part(neutral, fitted, ids, 1.5 if part == "eyeballs" else 3.0)
+        src_ids.append(ids)
+        src_nrm.append(vertex_normals(full, tris[np.isin(tris, ids).all(1)])[ids])
+        src_group.append(np.full(len(ids), g, np.int64))
+    src_ids, src_nrm = np.concatenate(src_ids), np.concatenate(src_nrm)
+    src_group = np.concatenate(src_group)
     src = full[src_ids]
-    src_nrm = np.concatenate([vertex_normals(full, tri)[: hi + 1],
-                              vertex_normals(full, eye_tri)[eyes]])
-    src_group = np.concatenate([np.zeros(hi + 1, np.int64), np.ones(len(eyes), np.int64)])
 
-    # 4. transfer to the target topology + semantic corrections: eyeball components draw only
-    # from ICT's eyeballs, lip/lid sides never mix, eyelid controls are masked to their eye.
+    # 4. transfer to the target topology + semantic corrections: a target component that lies
+    # mostly on ICT's eyeballs (teeth, gums) draws only from them, lip/lid sides never mix,
+    # eyelid controls are masked to their eye.
     up = np.array([0.0, 1.0, 0.0])
     fit_lm = template_anchors.evaluate(full)
     src_lab = seam_labels(src, fit_lm, up, seams, SEAM_RADIUS, SEAM_DEAD_ZONE)
-    src_lab[src_group == 1] = 0
+    src_lab[src_group > 0] = 0
     tgt_group = component_groups(tv, mesh_components(faces, len(tv)), src, src_group)
     tgt_lab = seam_labels(tv, tlm, up, seams, SEAM_RADIUS, SEAM_DEAD_ZONE)
-    tgt_lab[tgt_group == 1] = 0
+    tgt_lab[tgt_group > 0] = 0
     out = transfer_deltas(tv, vertex_normals(tv, faces), tgt_lab, src, src_nrm, src_lab,
                           expr[:, src_ids], transfer_config, tgt_group, src_group)
     out *= _eye_mask(tv, tlm, seams, names, neutral, expr,
@@ -679,9 +757,9 @@ def ict_landmark_anchors(ict: Any, cache: bool = True) -> TemplateAnchors:
 
 
 def rig_welded(welded: Any, landmarks: Any, ict: Any,
-               controls_: Sequence[str] = controls.LEARNED) -> tuple[list[np.ndarray],
+               controls: Sequence[str] = ctl.LEARNED) -> tuple[list[np.ndarray],
                                                                     TransferResult]:
     """``fit_and_transfer`` on a ``WeldedMesh``; returns per-primitive (K, N_p, 3) float32
     world-space morph deltas (``welded.scatter``) and the result."""
-    res = fit_and_transfer(welded.vertices, welded.faces, landmarks, ict, controls_)
+    res = fit_and_transfer(welded.vertices, welded.faces, landmarks, ict, controls)
     return welded.scatter(res.deltas), res
