@@ -4,7 +4,7 @@
 
 head: a random ICT PCA identity (seed 7) + a mild stylizing warp (``data.identities``), skin
 (face + head/neck + eye sockets) and eyeballs, isotropically remeshed with pymeshlab
-(``data.remesh``) to ~20k faces, vertex-coloured (skin tone; white sclera, brown iris).
+(``data.remesh``) to ~20k faces, vertex-coloured (skin tone; white sclera, brown iris), cylindrical UVs.
 cartoon: another identity (seed 11) with cartoon proportions (big eyes, wide jaw, small chin),
 skin and eyeballs (scaled by the warp with the sockets), remeshed to ~16k faces.
 Needs ICT FaceKit (``toporig_cli.data.ict.find_ict``).
@@ -87,23 +87,37 @@ def make_head(seed: int, cartoon: bool, with_eyes: bool, target_vertices: int
     return np.concatenate(verts), np.concatenate(faces), np.concatenate(cols)
 
 
+def cylinder_uv(v: np.ndarray) -> np.ndarray:
+    """(N, 2) UVs (glTF convention, v down): angle about the vertical axis, height."""
+    u = np.arctan2(v[:, 0], v[:, 2]) / (2 * np.pi) + 0.5
+    h = (v[:, 1] - v[:, 1].min()) / np.ptp(v[:, 1])
+    return np.round(np.c_[u, 1.0 - h], 5)
+
+
 def write_obj(path: Path, v: np.ndarray, f: np.ndarray, c: np.ndarray) -> None:
+    uv = cylinder_uv(v)
     rows = [f"v {a:.5f} {b:.5f} {d:.5f} {r:.3f} {g:.3f} {bb:.3f}"
             for (a, b, d), (r, g, bb, _) in zip(v, c)]
-    rows += [f"f {a} {b} {d}" for a, b, d in f + 1]
+    rows += [f"vt {a:.5f} {1.0 - b:.5f}" for a, b in uv]  # OBJ: v up
+    rows += [f"f {a}/{a} {b}/{b} {d}/{d}" for a, b, d in f + 1]
     path.write_text("# toporig example head (make_example.py)\n" + "\n".join(rows) + "\n")
 
 
 def write_ply(path: Path, v: np.ndarray, f: np.ndarray, c: np.ndarray) -> None:
     import trimesh
 
+    uv = cylinder_uv(v)
     mesh = trimesh.Trimesh(v, f, vertex_colors=(np.clip(c, 0, 1) * 255).astype(np.uint8),
-                           process=False)
+                           visual=None, process=False)
+    mesh.visual.vertex_colors = (np.clip(c, 0, 1) * 255).astype(np.uint8)
+    mesh.vertex_attributes["s"] = uv[:, 0]
+    mesh.vertex_attributes["t"] = 1.0 - uv[:, 1]
     path.write_bytes(mesh.export(file_type="ply", encoding="binary"))
 
 
 def write_glb(path: Path, v: np.ndarray, f: np.ndarray, c: np.ndarray) -> None:
-    prim = Primitive(positions=v, triangles=f, colors=c, material=0, name=path.stem)
+    prim = Primitive(positions=v, triangles=f, colors=c, uv=cylinder_uv(v), material=0,
+                     name=path.stem)
     asset = Asset(path=path.with_suffix(".src"), format="obj", primitives=[prim],
                   materials=[Material(name="head", base_color=(1.0, 1.0, 1.0, 1.0))])
     write_gltf(asset, [np.zeros((0, len(v), 3))], [], path, normals=False)

@@ -276,6 +276,7 @@ def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, 
         eye_ids = (np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)
                    if eyes else np.zeros(0, np.int64))
         info["eyes"] = [{"side": e.side, "inserted": bool(e.fused), "radius": float(e.radius),
+                         "center": [float(c) for c in e.center],
                          "vertices": int(len(e.vertices)), "fit_rms": float(e.fit_rms),
                          "extras": [x.name for x in e.extras]} for e in eyes]
     with timer("mouth_detect"):

@@ -1,0 +1,325 @@
+"""``toporig rig`` end to end on the example head and a randomly rotated copy.
+
+Weights: the bundled ones when installed, else ``$TOPORIG_TEST_WEIGHTS`` (e.g. a dev checkpoint
+``runs/dev/best.safetensors``). Without either, the structural checks run with an untrained
+network (its learned part is exactly zero) and the localization checks skip.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import readback
+from toporig_cli.controls import ARKIT_NAMES, GAZE, ICT_NAMES
+from toporig_cli.core.asset import Asset, Primitive
+from toporig_cli.export.gltf import write_gltf
+from toporig_cli.io import load_asset
+from toporig_cli.landmarks.schema import evaluate_anchors
+from toporig_cli.model.checkpoint import bundled_weights, load_weights, save_weights
+from toporig_cli.model.network import NetworkConfig, TopoRigNet
+from toporig_cli.rig.mouth import lower_jaw_rigid_motion
+from toporig_cli.rig.pipeline import RigOptions, anchor_points, rig_asset, write_rig
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+HEAD = EXAMPLES / "head.glb"
+
+
+def _weights() -> Path | None:
+    if bundled_weights().is_file():
+        return bundled_weights()
+    env = os.environ.get("TOPORIG_TEST_WEIGHTS")
+    return Path(env) if env and Path(env).is_file() else None
+
+
+WEIGHTS = _weights()
+needs_trained = pytest.mark.skipif(
+    WEIGHTS is None, reason="localization needs trained weights: the bundled weights are not "
+    "installed and TOPORIG_TEST_WEIGHTS is not set")
+
+
+@pytest.fixture(scope="module")
+def weights_file(tmp_path_factory) -> Path:
+    if WEIGHTS is not None:
+        return WEIGHTS
+    path = tmp_path_factory.mktemp("w") / "untrained.safetensors"
+    save_weights(path, TopoRigNet(NetworkConfig(width=32, global_width=32, cond_width=32)), {})
+    return path
+
+
+@pytest.fixture(scope="module")
+def net(weights_file):
+    return load_weights(weights_file)
+
+
+def _rig(path: Path, out: Path, net, opts: RigOptions):
+    asset = load_asset(path)
+    result, mesh, lm = rig_asset(asset, net[0], opts, meta=net[1])
+    written = write_rig(asset, mesh, result, out)
+    return {"asset": asset, "result": result, "mesh": mesh, "lm": lm, "out": out,
+            "report": written["validator"], "src": path}
+
+
+@pytest.fixture(scope="module")
+def head(net, tmp_path_factory):
+    return _rig(HEAD, tmp_path_factory.mktemp("rig") / "head_rigged.glb", net, RigOptions())
+
+
+@pytest.fixture(scope="module")
+def rotated(net, head, tmp_path_factory):
+    """A randomly rotated (and shifted) copy of the head, rigged with ARKit names from a plain
+    478 x 3 landmarks list (axes estimated from the points)."""
+    tmp = tmp_path_factory.mktemp("rot")
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rot = q * np.sign(np.linalg.det(q))
+    shift = rng.normal(0, 10, 3)
+    src = head["asset"].primitives[0]
+    prim = Primitive(positions=src.positions @ rot.T + shift, triangles=src.triangles,
+                     uv=src.uv, colors=src.colors, material=None, name="head")
+    path = tmp / "rotated.glb"
+    write_gltf(Asset(path=tmp / "none.obj", format="obj", primitives=[prim]),
+               [np.zeros((0, len(prim.positions), 3))], [], path, normals=False)
+    pts = head["lm"].points @ rot.T + shift
+    lm_path = tmp / "lm.json"
+    lm_path.write_text(json.dumps([None if not np.isfinite(p).all() else p.tolist()
+                                   for p in pts]))
+    run = _rig(path, tmp / "rotated_rigged.glb", net,
+               RigOptions(names="arkit", landmarks_path=lm_path))
+    run["rotation"] = rot
+    return run
+
+
+RUNS = ["head", "rotated"]
+
+
+@pytest.fixture(params=RUNS)
+def run(request):
+    return request.getfixturevalue(request.param)
+
+
+# --- structure ---------------------------------------------------------------------------
+
+
+def test_input_arrays_unchanged(run):
+    before, after = readback.load(run["src"]), readback.load(run["out"])
+    a, b = readback.primitive(before, 0, 0), readback.primitive(after, 0, 0)
+    for key in ("POSITION", "TEXCOORD_0", "indices"):
+        assert a[key].dtype == b[key].dtype
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_target_names(head, rotated):
+    assert head["result"].names == ICT_NAMES and len(head["result"].names) == 53
+    assert rotated["result"].names == ARKIT_NAMES and len(rotated["result"].names) == 52
+    assert np.abs(head["result"].deltas).max() > 0
+
+
+def test_target_names_read_back(run):
+    g = readback.load(run["out"])
+    names = list(run["result"].names)
+    with_targets = [m for m in g.meshes if any(p.targets for p in m.primitives)]
+    assert len(with_targets) == 2  # the head and the added parts
+    for m in with_targets:
+        assert m.extras["targetNames"] == names
+        for p in m.primitives:
+            assert len(p.targets) == len(names)
+        assert len(m.weights) == len(names)
+    scene = trimesh.load(run["out"], process=False)
+    got = [geo.metadata.get("targetNames") for geo in scene.geometry.values()]
+    assert names in got
+
+
+def test_validator_reports_no_errors(run):
+    if run["report"] is None:
+        pytest.skip("Khronos glTF validator not installed")
+    assert run["report"]["errors"] == 0
+
+
+def test_coincident_vertices_move_identically(head):
+    mesh, res = head["mesh"], head["result"]
+    (targets,) = mesh.scatter(res.deltas)
+    np.testing.assert_array_equal(targets, res.deltas[:, mesh.corner_maps[0]])
+
+
+def _eye_parts(run):
+    res, mesh = run["result"], run["mesh"]
+    eyes = res.info["eyes"]
+    assert len(eyes) == 2 and {e["side"] for e in eyes} == {"left", "right"}
+    return res, mesh, eyes
+
+
+def test_gaze_is_rigid_rotation(run):
+    res, mesh, eyes = _eye_parts(run)
+    arkit = run["result"].names[0] != ICT_NAMES[0]
+    gaze = [i for i, n in enumerate(res.names) if n.startswith("eyeLook")]
+    assert len(gaze) == 8
+    eye_ids = res.eye_vertices
+    assert len(eye_ids) > 100  # the example's own eyeballs were found, not inserted
+    p = mesh.vertices[eye_ids]
+    for e in eyes:
+        c, r = np.array(e["center"]), e["radius"]
+        mine = np.linalg.norm(p - c, axis=1) < 1.5 * r
+        for j in gaze:
+            side = "Left" if arkit else "_L"
+            d = res.deltas[j, eye_ids][mine]
+            moved = np.linalg.norm(p[mine] + d - c, axis=1)
+            np.testing.assert_allclose(moved, np.linalg.norm(p[mine] - c, axis=1),
+                                       atol=1e-4 * r)
+            ours = res.names[j].endswith(side) == (e["side"] == "left")
+            assert (np.abs(d).max() > 0.05 * r) == ours, res.names[j]
+    # skin does not move for gaze; eyes do not move for anything else
+    skin = np.setdiff1d(np.arange(len(mesh.vertices)), eye_ids)
+    assert np.abs(res.deltas[gaze][:, skin]).max() == 0
+    other = [i for i in range(len(res.names)) if i not in gaze]
+    assert np.abs(res.deltas[other][:, eye_ids]).max() == 0
+
+
+def test_teeth_are_rigid(run):
+    res = run["result"]
+    parts = {x.role: x for x in res.extras}
+    assert {"teeth_upper", "teeth_lower", "tongue", "mouth_bag"} <= set(parts)
+    for x in res.extras:
+        assert x.deltas.shape == (len(res.names), len(x.positions), 3)
+    assert np.abs(parts["teeth_upper"].deltas).max() == 0
+    lower = parts["teeth_lower"]
+    q = lower.positions
+    size = float(np.ptp(q, axis=0).max())
+    for j in range(len(res.names)):
+        moved = q + lower.deltas[j]
+        r, t = lower_jaw_rigid_motion(q, moved)
+        assert np.abs(q @ r.T + t - moved).max() < 1e-5 * size, res.names[j]
+    jaw_only = {"jawOpen", "jawForward", "jawLeft", "jawRight"}
+    for j, n in enumerate(res.names):
+        if n not in jaw_only and n != "tongueOut":
+            assert np.abs(lower.deltas[j]).max() == 0, n
+    if "tongueOut" in res.names:
+        assert np.abs(parts["tongue"].deltas[res.names.index("tongueOut")]).max() > 0
+
+
+# --- localization (trained weights) ------------------------------------------------------
+
+
+def _side_pair(lm, a: int, b: int) -> tuple[int, int]:
+    """(subject's left, subject's right) of two mirrored MediaPipe landmarks."""
+    left_axis = np.cross(lm.up, lm.forward)
+    return (a, b) if (lm.points[a] - lm.points[b]) @ left_axis > 0 else (b, a)
+
+
+def _at(head, name: str, ids, radius: float = 0.6) -> np.ndarray:
+    """Largest |delta| of ``name`` on the skin (eyes excluded) within ``radius`` cm-scaled by
+    the head (radius x 1/25 of the head height) of each landmark."""
+    res, mesh, lm = head["result"], head["mesh"], head["lm"]
+    mag = np.linalg.norm(res.target(name), axis=1)
+    skin = np.ones(len(mesh.vertices), bool)
+    skin[res.eye_vertices] = False
+    r = radius * lm.head_height / 25.0
+    out = []
+    for i in ids:
+        near = skin & (np.linalg.norm(mesh.vertices - lm.points[i], axis=1) < r)
+        out.append(mag[near].max() if near.any() else 0.0)
+    return np.array(out)
+
+
+@needs_trained
+def test_eye_blink_moves_left_upper_lid(head):
+    left, right = _side_pair(head["lm"], 159, 386)
+    d = _at(head, "eyeBlink_L", [left, right])
+    assert d[0] > 3 * d[1] and d[0] > 0
+    res, mesh, lm = head["result"], head["mesh"], head["lm"]
+    mag = np.linalg.norm(res.target("eyeBlink_L"), axis=1)
+    top = mesh.vertices[np.argsort(mag)[-20:]].mean(0)  # where it moves most
+    assert np.linalg.norm(top - lm.points[left]) < np.linalg.norm(top - lm.points[right])
+
+
+@needs_trained
+def test_jaw_open_moves_chin_down_not_forehead(head):
+    res, mesh, lm = head["result"], head["mesh"], head["lm"]
+    d = evaluate_anchors(res.target("jawOpen"), mesh.faces, lm.face[[152, 10]],
+                         lm.bary[[152, 10]])
+    assert d[0] @ lm.up < 0
+    chin, forehead = _at(head, "jawOpen", [152, 10])
+    assert chin > 5 * forehead
+
+
+@needs_trained
+def test_brow_inner_up_right_stays_right(head):
+    left, right = _side_pair(head["lm"], 107, 336)
+    d = _at(head, "browInnerUp_R", [right, left])
+    assert d[0] > 1.5 * d[1]
+
+
+# --- helpers and CLI ---------------------------------------------------------------------
+
+
+def test_anchor_points_on_surface():
+    m = trimesh.creation.icosphere(3)
+    rng = np.random.default_rng(0)
+    f = rng.integers(len(m.faces), size=50)
+    b = rng.dirichlet([1, 1, 1], size=50)
+    pts = np.einsum("nk,nkc->nc", b, m.vertices[m.faces[f]])
+    pts[3] = np.nan
+    face, bary, out = anchor_points(np.asarray(m.vertices), np.asarray(m.faces), pts)
+    ok = np.arange(50) != 3
+    assert face[3] == -1 and np.isnan(out[3]).all()
+    np.testing.assert_allclose(out[ok], pts[ok], atol=1e-9)
+
+
+def _toporig(*args: str) -> subprocess.CompletedProcess:
+    code = "import sys; from toporig_cli.cli.app import main; sys.argv[0] = 'toporig'; main()"
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_bad_inputs(tmp_path, weights_file):
+    out = tmp_path / "o.glb"
+    out.write_bytes(b"x")
+    for args in (["rig", str(tmp_path / "missing.obj"), "-o", str(tmp_path / "m.glb")],
+                 ["rig", str(HEAD), "-o", str(out), "--weights", str(weights_file)],
+                 ["rig", str(HEAD), "-o", str(HEAD), "--force"]):
+        p = _toporig(*args)
+        assert p.returncode != 0, args
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("error:"), p.stderr
+
+
+def test_cli_rig_with_landmarks_and_preview(tmp_path, head, weights_file):
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    lm_path = tmp_path / "lm.json"
+    lm_path.write_text(json.dumps(head["lm"].to_json()))
+    out, png = tmp_path / "cli.glb", tmp_path / "cli.png"
+    res = CliRunner().invoke(app, ["rig", str(EXAMPLES / "head.obj"), "-o", str(out),
+                                   "--weights", str(weights_file), "--landmarks", str(lm_path),
+                                   "--controls", "jawOpen,eyeLookUp_L", "--preview", str(png)])
+    assert res.exit_code == 0, res.output
+    g = readback.load(out)
+    assert g.meshes[0].extras["targetNames"] == ["eyeLookUp_L", "jawOpen"]
+    assert png.stat().st_size > 1000
+    src = load_asset(EXAMPLES / "head.obj").primitives[0]
+    back = readback.primitive(g, 0, 0)
+    np.testing.assert_array_equal(back["POSITION"], src.positions.astype(np.float32))
+    np.testing.assert_array_equal(back["indices"], src.triangles)
+
+
+def test_cli_batch_goes_on_after_a_failure(tmp_path, weights_file):
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    res = CliRunner().invoke(app, ["rig", str(tmp_path / "missing.obj"),
+                                   str(EXAMPLES / "head.ply"), "--out-dir", str(tmp_path / "o"),
+                                   "--weights", str(weights_file), "--controls", "jawOpen",
+                                   "--no-gaze"])
+    assert res.exit_code == 1, res.output
+    assert (tmp_path / "o" / "head_rigged.glb").is_file()
+    assert "failed" in res.output and "ok" in res.output
