@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from toporig_cli.animate.capture import Capture
+from toporig_cli.animate.capture import Capture, ict_sources
 from toporig_cli.core.asset import Asset
 from toporig_cli.controls import GAZE, ICT_NAMES, to_ict_name
 from toporig_cli.core.files import atomic_write_bytes
@@ -138,14 +138,24 @@ def smooth(capture: Capture, sigma: float) -> Capture:
 
 def mesh_weight_matrix(names: list[str], weights: np.ndarray) -> tuple[np.ndarray, int]:
     """(T, K) ICT weights -> (T, M) weights of one mesh's targets; and how many are driven."""
-    out = np.zeros((len(weights), len(names)))
-    driven = 0
+    mix = target_mix(names)
+    return weights @ mix.T, int(mix.any(axis=1).sum())
+
+
+def target_mix(names: list[str] | tuple[str, ...]) -> np.ndarray:
+    """(M, K) matrix taking ICT weights to the weights of targets with these names.
+
+    A target named after an ICT control (any spelling, ``controls.to_ict_name``) or an ARKit
+    shape follows its control; an ARKit ``browInnerUp``/``cheekPuff`` target (one shape for
+    both halves, as ``toporig transfer`` writes) follows the mean of its two ICT halves;
+    unknown names (and ``tongueOut``) get a zero row."""
+    mix = np.zeros((len(names), len(ICT_NAMES)))
     for m, name in enumerate(names):
         ict = to_ict_name(name)
-        if ict is not None:
-            out[:, m] = weights[:, _ICT_INDEX[ict]]
-            driven += 1
-    return out, driven
+        src = (ict,) if ict is not None else (ict_sources(name) or ())
+        for s in src:
+            mix[m, _ICT_INDEX[s]] = 1.0 / len(src)
+    return mix
 
 
 def write_animation(rigged: str | os.PathLike, capture: Capture, out_path: str | os.PathLike,
