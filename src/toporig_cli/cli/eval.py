@@ -119,7 +119,7 @@ def _eval_reference(refs: list[Path], built: list, out: Path, scale_by: str, sem
     from toporig_cli.core.files import atomic_write_text
     from toporig_cli.eval.reference import (evaluate_reference, load_reference,
                                             reference_markdown)
-    from toporig_cli.eval.report import _jsonable, write_error_maps
+    from toporig_cli.eval.report import jsonable, write_error_maps
 
     up_v, fwd_v = parse_axis(up, "--up"), parse_axis(forward, "--forward")
     out.mkdir(parents=True, exist_ok=True)
@@ -161,6 +161,6 @@ def _eval_reference(refs: list[Path], built: list, out: Path, scale_by: str, sem
          "unknown": [{"name": n, "reason": why} for n, why in r.unknown],
          "seconds": r.seconds, "failures": r.failures, "per_method": r.per_method,
          "semantic": r.semantic} for r in results]}
-    atomic_write_text(out / "reference.json", json.dumps(_jsonable(doc), indent=2))
+    atomic_write_text(out / "reference.json", json.dumps(jsonable(doc), indent=2))
     atomic_write_text(out / "reference.md", reference_markdown(results))
     console.print(f"wrote {out / 'reference.json'}, {out / 'reference.md'}", highlight=False)

@@ -172,15 +172,16 @@ def write_error_maps(maps: list[ErrorMap], out: Path, size: int = 256) -> list[P
     return paths
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``x`` with NaN/inf as None and numpy scalars as Python numbers (strict JSON)."""
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.floating, np.integer)):
-        return _jsonable(x.item())
+        return jsonable(x.item())
     return x
 
 
@@ -195,7 +196,7 @@ def write_report(run: EvalRun, out: Path, maps: bool = True) -> tuple[dict, list
     doc = {"format": "toporig-eval/1", "settings": run.settings, "protocol": PROTOCOL_TEXT,
            **summ}
     paths = [out / "results.json", out / "results.md", out / "per_control.csv"]
-    atomic_write_text(paths[0], json.dumps(_jsonable(doc), indent=2))
+    atomic_write_text(paths[0], json.dumps(jsonable(doc), indent=2))
     atomic_write_text(paths[1], markdown_table(summ, run.settings))
     atomic_write_text(paths[2], per_control_csv(summ))
     if maps and run.maps:
