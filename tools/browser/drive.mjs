@@ -5,6 +5,9 @@
 //   {"cmd": "shot", "path": "a.png"}                     -> {"ok": true, "ms": ...}
 //   {"cmd": "wait_change", "path": "b.png", "timeout_ms": 20000}
 //        screenshots until the page differs from the last "shot"; {"ok", "ms" since the command}
+//   {"cmd": "wait_stable", "path": "c.png", "interval_ms": 300, "timeout_ms": 30000}
+//        screenshots until two in a row are identical (the page has finished redrawing)
+//   shot / wait_change / wait_stable take an optional "clip": {x, y, width, height}
 //   {"cmd": "eval", "js": "..."}                         -> {"ok": true, "value": ...}
 //   {"cmd": "close"}
 // Environment: CHROMIUM (default /usr/bin/chromium).
@@ -36,7 +39,7 @@ async function handle(msg) {
   }
   if (msg.cmd === "shot") {
     const t0 = Date.now();
-    last = await page.screenshot({ type: "png" });
+    last = await page.screenshot({ type: "png", clip: msg.clip });
     writeFileSync(msg.path, last);
     return { ms: Date.now() - t0 };
   }
@@ -44,7 +47,7 @@ async function handle(msg) {
     const t0 = Date.now();
     const timeout = msg.timeout_ms || 20000;
     while (Date.now() - t0 < timeout) {
-      const buf = await page.screenshot({ type: "png" });
+      const buf = await page.screenshot({ type: "png", clip: msg.clip });
       if (!last || !buf.equals(last)) {
         last = buf;
         writeFileSync(msg.path, buf);
@@ -53,6 +56,24 @@ async function handle(msg) {
       await new Promise((r) => setTimeout(r, msg.poll_ms || 20));
     }
     return { ms: Date.now() - t0, changed: false };
+  }
+  if (msg.cmd === "wait_stable") {
+    // screenshots every interval_ms until two in a row are identical
+    const t0 = Date.now();
+    let prev = await page.screenshot({ type: "png", clip: msg.clip });
+    while (Date.now() - t0 < (msg.timeout_ms || 30000)) {
+      await new Promise((r) => setTimeout(r, msg.interval_ms || 300));
+      const buf = await page.screenshot({ type: "png", clip: msg.clip });
+      if (buf.equals(prev)) {
+        last = buf;
+        if (msg.path) writeFileSync(msg.path, buf);
+        return { ms: Date.now() - t0, stable: true };
+      }
+      prev = buf;
+    }
+    last = prev;
+    if (msg.path) writeFileSync(msg.path, prev);
+    return { ms: Date.now() - t0, stable: false };
   }
   if (msg.cmd === "eval") {
     return { value: await page.evaluate(msg.js) };

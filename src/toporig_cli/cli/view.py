@@ -24,6 +24,8 @@ MISSING_VISER = ("`toporig view` needs the optional viser package: "
 class ViewerMissing(ToporigError):
     """The ``view`` extra (viser) is not installed."""
 
+    exit_code = 7
+
 
 @app.command("view")
 def view_cli(
@@ -46,7 +48,11 @@ def view_cli(
     Example: toporig view head_rigged.glb --compare head_transfer.glb --port 8080
     """
     if importlib.util.find_spec("viser") is None:
-        raise ViewerMissing(MISSING_VISER)
+        # printed here, not raised as a ToporigError: app.main() renders error text as rich
+        # markup, which swallows "[view]"; and it drops typer.Exit codes (standalone_mode=False)
+        console_err.print(f"error: {MISSING_VISER}", markup=False, highlight=False,
+                          soft_wrap=True)
+        raise SystemExit(ViewerMissing.exit_code)
     paths = [rigged, *(compare or [])]
     for p in paths:
         if not p.is_file():

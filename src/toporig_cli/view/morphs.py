@@ -36,6 +36,7 @@ class MorphPrimitive:
         uv: (N, 2) float32 (glTF convention, v down) or None.
         texture: encoded base-color image bytes (PNG/JPEG) or None.
         texture_mime: its mime type or None.
+        colors: (N, 3) uint8 vertex colors (COLOR_0) or None.
         color: RGBA base color factor.
     """
 
@@ -47,6 +48,7 @@ class MorphPrimitive:
     uv: np.ndarray | None = None
     texture: bytes | None = None
     texture_mime: str | None = None
+    colors: np.ndarray | None = None
     color: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
 
 
@@ -130,5 +132,7 @@ def read_morphs(path: str | os.PathLike) -> list[MorphPrimitive]:
             uv=None if prim.uv is None else prim.uv.astype(np.float32),
             texture=mat.texture if mat is not None and prim.uv is not None else None,
             texture_mime=mat.texture_mime if mat is not None else None,
+            colors=None if prim.colors is None else
+            np.round(255 * np.clip(prim.colors[:, :3], 0, 1)).astype(np.uint8),
             color=mat.base_color if mat is not None else (0.8, 0.8, 0.8, 1.0)))
     return out

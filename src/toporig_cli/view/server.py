@@ -5,8 +5,8 @@ Dimension letters: K = 53 ICT controls, N vertices of one primitive.
 - One slider per ICT control that any loaded rig has (target names mapped with
   ``controls.to_ict_name``, so ICT and ARKit spellings both work), in one folder per region
   (brow, eye, cheek, jaw, mouth, nose). Presets (``view.presets``), a reset button, a
-  neutral/expression toggle, a shading choice (texture when the asset has one, plain, or a
-  displacement heat map) and a readout of the last update time and the largest displacement.
+  neutral/expression toggle, a shading choice (the asset's texture or vertex colors when it has
+  them, plain, or a displacement heat map) and a readout of the last update time and the largest displacement.
 - Morph weights are evaluated on the server (``morphs.apply_morphs``) and the deformed
   vertices are pushed: plain shading updates a viser mesh's vertices in place; texture and heat
   map resend a small GLB per primitive (``view.glb``).
@@ -38,6 +38,8 @@ log = logging.getLogger(__name__)
 REGIONS = ("brow", "eye", "cheek", "jaw", "mouth", "nose")
 SHADING = ("Texture", "Plain", "Heat map")
 _ICT_INDEX = {n: i for i, n in enumerate(ICT_NAMES)}
+GLB_SWAP_S = 0.5
+"""Seconds an old GLB node stays after its replacement was sent (hides the client's reload)."""
 
 
 @dataclass
@@ -90,7 +92,8 @@ class Viewer:
         self.rigs = rigs
         self.weights = np.zeros(len(ICT_NAMES))
         self.expression = True
-        has_texture = any(t is not None for r in rigs for t in r.textures)
+        has_texture = any(t is not None for r in rigs for t in r.textures) or \
+            any(p.colors is not None for r in rigs for p in r.prims)
         self.shading = "Texture" if has_texture else "Plain"
         self.last_update_s = 0.0
         self.updates = 0
@@ -98,6 +101,7 @@ class Viewer:
         self._dirty = False
         self._busy = False
         self._quiet = False
+        self._serial = 0
         self.server = viser.ViserServer(host=host, port=port, label="toporig view",
                                         verbose=verbose)
         self.port = self.server.get_port()
@@ -126,7 +130,8 @@ class Viewer:
     def _kind(self, rig: RigView, i: int) -> str:
         if self.shading == "Heat map":
             return "heat"
-        if self.shading == "Texture" and rig.textures[i] is not None:
+        if self.shading == "Texture" and (rig.textures[i] is not None or
+                                          rig.prims[i].colors is not None):
             return "texture"
         return "plain"
 
@@ -174,12 +179,19 @@ class Viewer:
                 h.vertices = verts.astype(np.float32)
         else:
             data = mesh_glb(verts, p.triangles, uv=p.uv, texture=r.textures[i],
-                            colors=heat_colors(disp, vmax) if kind == "heat" else None,
+                            colors=heat_colors(disp, vmax) if kind == "heat" else
+                            (p.colors if r.textures[i] is None else None),
                             base_color=p.color)
-            if h is None:
-                h = self.server.scene.add_glb(name, data, position=tuple(r.offset))
-            else:
-                h.glb_data = data
+            # double-buffered: the client drops a GLB node while it parses new glb_data, so a
+            # new node is added and the old one removed once the new one has had time to load
+            self._serial += 1
+            new = self.server.scene.add_glb(f"{name}_{self._serial}", data,
+                                            position=tuple(r.offset))
+            if h is not None:
+                timer = threading.Timer(GLB_SWAP_S, h.remove)
+                timer.daemon = True
+                timer.start()
+            h = new
         r.handles[i], r.kinds[i] = h, kind
 
     def request_redraw(self) -> None:
