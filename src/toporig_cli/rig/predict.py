@@ -19,10 +19,13 @@ from toporig_cli.controls import ICT_NAMES, NUM_CONTROLS
 from toporig_cli.errors import WeightsError
 from toporig_cli.features.landmark_features import FOURIER_BANDS
 from toporig_cli.model.inputs import MeshInputs, mesh_inputs
-from toporig_cli.model.network import TopoRigNet
+from toporig_cli.model.network import TopoRigNet, neighbour_mean
 
 DEFAULT_CHUNK = 8
 """Controls decoded per network call."""
+TILE = 16384
+"""Vertex rows per step of ``SplitDecoder``: bounds its (B, TILE, H) temporaries (smaller
+tiles were measured slower on CPU: per-call overhead beats cache locality)."""
 
 
 def chunk_for(num_vertices: int, width: int = 128, budget_bytes: float = 1.5e9) -> int:
@@ -48,7 +51,7 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
                           landmarks: np.ndarray | None, up: np.ndarray, forward: np.ndarray,
                           controls: Sequence[str], *, chunk_vertices: int | None = None,
                           device: str = "cpu", fourier: bool = True,
-                          inputs: MeshInputs | None = None) -> np.ndarray:
+                          inputs: MeshInputs | None = None, fast: bool = True) -> np.ndarray:
     """World-space displacements of ``controls`` on a welded head.
 
     Args:
@@ -62,6 +65,8 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
         device: torch device of ``net``'s parameters.
         fourier: False zeroes the Fourier channels, for weights trained without them.
         inputs: precomputed ``mesh_inputs`` (skips the feature computation).
+        fast: use ``SplitDecoder`` (the same function, fewer multiplications) instead of
+            ``TopoRigNet.decode``.
     Returns:
         (K, V, 3) float32 world-space deltas.
     """
@@ -89,9 +94,11 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
         adj = inputs.adjacency.to(device)
         encoded = net.encode(z, adj)
         eye = torch.eye(NUM_CONTROLS, device=device)
+        split = SplitDecoder(net, encoded) if fast and _splittable(net) else None
         for start in range(0, k, chunk):
             c_au = eye[ids[start:start + chunk].to(device)]
-            d = net.decode(encoded, adj, c_au).float().cpu().numpy()
+            d = (split(adj, c_au) if split is not None else net.decode(encoded, adj, c_au))
+            d = d.float().cpu().numpy()
             out[start:start + len(d)] = inputs.to_world(d.astype(np.float64))
     return out
 
@@ -100,3 +107,103 @@ def fourier_from_meta(meta: dict) -> bool:
     """Whether weights were trained with the Fourier channels (``train_config.fourier``)."""
     cfg = meta.get("train_config") or {}
     return bool(cfg.get("fourier", True))
+
+
+class SplitDecoder:
+    """``TopoRigNet.decode`` in eval mode, computed with fewer multiplications (same result up
+    to float rounding; tests/test_rig.py compares them).
+
+    Every first Linear whose input is a concatenation is split into its column blocks:
+    - ``E_cond([s, c])`` = ``s Ws^T + (c Wc^T + b)``: the AU part is one (B, H) row per AU, and
+      in the first conditional layer ``s0 Ws^T`` is shared by all AUs, computed once;
+    - ``E_surf([x, m, m - x])`` = ``x (W1 - W3)^T + m (W2 + W3)^T + b`` (two H x H products
+      instead of one 3H x H);
+    - the displacement head ``[x, c]`` likewise.
+    On a 100k-face head this is ~1.8x fewer multiply-adds per AU than ``decode``.
+    """
+
+    def __init__(self, net: TopoRigNet, encoded: tuple[torch.Tensor, ...]) -> None:
+        self.net = net
+        self.x0, s0, self.g = encoded
+        h = net.cfg.width
+        self.cond = []
+        for i, layer in enumerate(net.layers):
+            lin = layer.cond[0]
+            ws, wc = lin.weight[:, :h], lin.weight[:, h:]
+            self.cond.append((ws, wc, lin.bias))
+        self.s0 = s0 @ self.cond[0][0].T  # (V, hidden), shared by every AU
+        self.surf = []
+        for layer in net.layers:
+            lin = layer.surf[0]
+            w1, w2, w3 = lin.weight[:, :h], lin.weight[:, h:2 * h], lin.weight[:, 2 * h:]
+            self.surf.append(((w1 - w3).T.contiguous(), (w2 + w3).T.contiguous(), lin.bias))
+        lin = net.displacement[0]
+        self.disp = (lin.weight[:, :h].T.contiguous(), lin.weight[:, h:], lin.bias)
+
+    @staticmethod
+    def _tail(mlp: torch.nn.Sequential, pre: torch.Tensor) -> torch.Tensor:
+        """The rest of ``mlp`` after its first Linear: LayerNorm -> SiLU -> (Dropout) -> Linear."""
+        ln = mlp[1]
+        h = torch.nn.functional.layer_norm(pre, ln.normalized_shape, ln.weight, ln.bias, ln.eps)
+        return mlp[4](torch.nn.functional.silu(h, inplace=True))
+
+    def _first(self, i: int, x: torch.Tensor | None, m: torch.Tensor | None, rows: slice,
+               cterm: torch.Tensor) -> torch.Tensor:
+        """Conditional layer i on the vertex rows ``rows``: (B, T, H)."""
+        layer = self.net.layers[i]
+        ws = self.cond[i][0]
+        if i == 0:
+            pre = self.s0[rows][None] + cterm
+            base = self.x0[rows][None]
+        else:
+            wa, wm, bs = self.surf[i]
+            xt = x[:, rows]
+            s = self._tail(layer.surf, torch.baddbmm(bs, xt, wa.expand(len(xt), -1, -1))
+                           .add_(m[:, rows] @ wm))
+            pre = (s @ ws.T).add_(cterm)
+            base = xt
+        out = self._tail(layer.cond, pre).add_(base)
+        return torch.nn.functional.layer_norm(out, layer.norm.normalized_shape,
+                                              layer.norm.weight, layer.norm.bias,
+                                              layer.norm.eps)
+
+    def __call__(self, adjacency: torch.Tensor, c_au: torch.Tensor) -> torch.Tensor:
+        """c_au: (B, num_controls) -> (B, V, 3), as ``TopoRigNet.decode``.
+
+        Every step but the one-ring mean is per vertex, so it runs in vertex tiles of
+        ``TILE`` rows, which bounds the temporaries."""
+        net = self.net
+        c = net.control(torch.cat([c_au, self.g[None].expand(len(c_au), -1)], dim=-1))
+        b, v = len(c_au), len(self.x0)
+        cterms = [(c @ wc.T + bias)[:, None, :] for _, wc, bias in self.cond]
+        wx, wcd, bd = self.disp
+        dterm = (c @ wcd.T + bd)[:, None, :]
+        tiles = [slice(i, min(i + TILE, v)) for i in range(0, v, TILE)]
+        x = torch.empty((b, v, net.cfg.width), dtype=self.x0.dtype, device=self.x0.device)
+        for rows in tiles:
+            x[:, rows] = self._first(0, None, None, rows, cterms[0])
+        n = len(net.layers)
+        for i in range(1, n):
+            m = neighbour_mean(adjacency, x)
+            x_new = torch.empty_like(x)
+            for rows in tiles:
+                x_new[:, rows] = self._first(i, x, m, rows, cterms[i])
+            x = x_new
+            del m
+        out = torch.empty((b, v, 3), dtype=x.dtype, device=x.device)
+        for rows in tiles:
+            out[:, rows] = self._tail(net.displacement, (x[:, rows] @ wx).add_(dterm))
+        return out
+
+def _splittable(net: TopoRigNet) -> bool:
+    """The split form assumes the paper's block layout (mlp = Linear, LayerNorm, SiLU, Dropout,
+    Linear); anything else falls back to ``decode``."""
+    from torch import nn
+
+    def ok(m: nn.Module) -> bool:
+        return (isinstance(m, nn.Sequential) and len(m) == 5 and isinstance(m[0], nn.Linear)
+                and isinstance(m[1], nn.LayerNorm) and isinstance(m[2], nn.SiLU)
+                and isinstance(m[4], nn.Linear))
+
+    return all(ok(l.cond) and ok(l.surf) for l in net.layers) and ok(net.displacement) \
+        and not net.training

@@ -48,6 +48,7 @@ def contact_sheet(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
     k = len(names)
     cam = frame_mesh(v0, up, forward, width=cell, height=cell, margin=1.15, focus=focus)
     labels = ["neutral"] + list(names)
+    columns = max(1, min(columns, k + 1))
     rows = -(-(k + 1) // columns)
     sheet = np.full((rows * (cell + LABEL_H), columns * cell, 3), 255, np.uint8)
     top = 0
@@ -128,3 +129,68 @@ def _subset(extra, sel: list[int]):
     from dataclasses import replace
 
     return replace(extra, deltas=None if extra.deltas is None else extra.deltas[sel])
+
+
+def read_rigged(path) -> tuple:
+    """A rigged glTF/GLB read back: (asset, welded mesh, names (K,), (K, V, 3) world deltas
+    per welded vertex). Targets are taken from every primitive whose mesh has ``K``
+    ``extras.targetNames`` matching the first such mesh's; other primitives stay still."""
+    from toporig_cli.core.weld import weld
+    from toporig_cli.errors import InputError
+    from toporig_cli.io import load_asset
+    from toporig_cli.io.gltf import read_accessor
+
+    asset = load_asset(path)
+    doc = asset.meta.get("gltf_json")
+    if doc is None:
+        raise InputError(f"{path}: not a glTF/GLB file; preview reads `toporig rig` output")
+    buffers = asset.meta.get("gltf_buffers", [])
+    names = None
+    for m in doc.get("meshes", []):
+        tn = (m.get("extras") or {}).get("targetNames") if isinstance(m.get("extras"), dict) \
+            else None
+        if tn:
+            names = list(tn)
+            break
+    if not names:
+        raise InputError(f"{path}: no morph targets with mesh.extras.targetNames")
+    mesh = weld(asset)
+    deltas = np.zeros((len(names), len(mesh.vertices), 3))
+    for p, cmap in zip(asset.primitives, mesh.corner_maps):
+        m = doc["meshes"][p.mesh_index]
+        prim = m["primitives"][p.primitive_index]
+        tn = (m.get("extras") or {}).get("targetNames") if isinstance(m.get("extras"), dict) \
+            else None
+        targets = prim.get("targets") or []
+        if tn != names or len(targets) != len(names):
+            continue
+        lin = p.world[:3, :3]
+        for j, t in enumerate(targets):
+            if "POSITION" in t:
+                d = read_accessor(doc, buffers, t["POSITION"], asset.path).astype(np.float64)
+                deltas[j, cmap] = d @ lin.T
+    return asset, mesh, names, deltas
+
+
+def glb_contact_sheet(path, names: Sequence[str] | None = None, heatmap: bool = False,
+                      up: np.ndarray | None = None, forward: np.ndarray | None = None
+                      ) -> np.ndarray:
+    """Contact sheet of a rigged file (``read_rigged``): landmarks are detected to frame the
+    face (and find up/forward unless given)."""
+    from toporig_cli.errors import InputError
+    from toporig_cli.landmarks.pipeline import asset_shading, detect_landmarks_full
+
+    asset, mesh, all_names, deltas = read_rigged(path)
+    sel = [i for i, n in enumerate(all_names) if names is None or n in names]
+    if names is not None and not sel:
+        raise InputError(f"{path}: none of {', '.join(names)} is a target here "
+                         f"(it has {', '.join(all_names[:6])}, ...)")
+    shading = asset_shading(asset, mesh)
+    det = detect_landmarks_full(mesh.vertices, mesh.faces, up=up, forward=forward, **shading)
+    lm = det.landmarks
+    uv = shading.get("uv")
+    return contact_sheet(mesh.vertices, mesh.faces, deltas[sel], [all_names[i] for i in sel],
+                         lm.up, lm.forward, focus=lm.points[lm.valid],
+                         vertex_colors=shading.get("vertex_colors"), uv=uv,
+                         texture=shading.get("texture") if uv is not None else None,
+                         heatmap=heatmap, title=str(getattr(path, "name", path)))
