@@ -323,3 +323,24 @@ def test_cli_batch_goes_on_after_a_failure(tmp_path, weights_file):
     assert res.exit_code == 1, res.output
     assert (tmp_path / "o" / "head_rigged.glb").is_file()
     assert "failed" in res.output and "ok" in res.output
+
+
+def test_split_decoder_matches_network():
+    import torch
+
+    from toporig_cli.model.inputs import mesh_inputs
+    from toporig_cli.rig.predict import predict_displacements
+
+    torch.manual_seed(0)
+    m = trimesh.creation.icosphere(3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    net = TopoRigNet(NetworkConfig(width=32, global_width=16, cond_width=24)).eval()
+    torch.nn.init.normal_(net.displacement[-1].weight, std=0.5)
+    inp = mesh_inputs(v, f, None)
+    ctl = ("jawOpen", "eyeBlink_L", "mouthSmile_R")
+    slow = predict_displacements(net, v, f, None, (0, 1, 0), (0, 0, 1), ctl, inputs=inp,
+                                 fast=False)
+    fast = predict_displacements(net, v, f, None, (0, 1, 0), (0, 0, 1), ctl, inputs=inp,
+                                 chunk_vertices=2)
+    assert np.abs(slow).max() > 0
+    np.testing.assert_allclose(fast, slow, atol=1e-5 * np.abs(slow).max())

@@ -1,0 +1,113 @@
+"""Whole ``toporig rig`` on a 100k-face head: seconds, peak memory, per-stage breakdown.
+
+    python benchmarks/bench_rig.py [--weights W.safetensors] [--width 128] [--faces 100000]
+                                   [--threads N] [--out bench_rig.json]
+
+The head is the example identity (``examples/make_example.py``, seed 7: remeshed, warped ICT
+identity with eyeballs, never an ICT file) remeshed to ~``--faces`` triangles, cached under
+``--work``. Each configuration runs in a fresh child process (load -> landmarks -> network ->
+gaze/mouth -> GLB export -> Khronos validator), which reports its own peak RSS
+(``resource.getrusage(RUSAGE_SELF).ru_maxrss``: torch allocations included, unlike tracemalloc).
+Without ``--weights`` (and no bundled weights) an untrained network of ``--width`` runs: the
+same cost as trained weights of that width. Targets (issue 6): <= 15 s, <= 4 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import json, resource, sys, time
+from pathlib import Path
+t0 = time.perf_counter()
+import torch
+from toporig_cli.model.checkpoint import load_weights, save_weights
+from toporig_cli.model.network import NetworkConfig, TopoRigNet
+from toporig_cli.rig.pipeline import RigOptions, rig_file
+args = json.loads(sys.argv[1])
+if args["threads"]:
+    torch.set_num_threads(args["threads"])
+t_import = time.perf_counter() - t0
+if args["weights"]:
+    net, meta = load_weights(Path(args["weights"]))
+else:
+    w = args["width"]
+    net, meta = TopoRigNet(NetworkConfig(width=w, global_width=w, cond_width=w)).eval(), {}
+run = rig_file(Path(args["head"]), Path(args["out"]), net, RigOptions(), meta=meta,
+               validate=args["validate"])
+ru = resource.getrusage(resource.RUSAGE_SELF)
+peak = ru.ru_maxrss * 1024
+print(json.dumps({"timings": run.timings, "cpu_s": ru.ru_utime + ru.ru_stime, "import_s": t_import, "peak_rss_bytes": peak,
+                  "targets": run.targets, "faces": run.faces, "vertices": run.vertices,
+                  "width": net.cfg.width, "validator": run.validator,
+                  "torch_threads": torch.get_num_threads()}))
+"""
+
+
+def make_head(path: Path, faces: int) -> None:
+    sys.path.insert(0, str(ROOT / "examples"))
+    from make_example import make_head as build, write_glb
+
+    v, f, c = build(7, cartoon=False, with_eyes=True, target_vertices=int(faces * 0.505))
+    write_glb(path, v, f, c)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--width", type=int, default=128, help="untrained width without weights")
+    ap.add_argument("--faces", type=int, default=100_000)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    ap.add_argument("--no-validate", action="store_true")
+    ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "toporig_bench")
+    ap.add_argument("--out", type=Path, default=None, help="also write the results as JSON")
+    a = ap.parse_args()
+    a.work.mkdir(parents=True, exist_ok=True)
+    head = a.work / f"head_{a.faces}.glb"
+    if not head.is_file():
+        make_head(head, a.faces)
+    weights = a.weights
+    if weights is None:
+        from toporig_cli.model.checkpoint import bundled_weights
+
+        weights = bundled_weights() if bundled_weights().is_file() else None
+    args = {"head": str(head), "out": str(a.work / "rigged.glb"),
+            "weights": str(weights) if weights else None, "width": a.width,
+            "threads": a.threads, "validate": not a.no_validate}
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(args)], capture_output=True,
+                       text=True, env=env)
+    if p.returncode:
+        sys.exit(f"rig failed:\n{p.stderr[-3000:]}")
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    res["weights"] = args["weights"] or f"untrained width {a.width}"
+    try:
+        res["load_average"] = os.getloadavg()
+    except OSError:
+        pass
+    t = res["timings"]
+    print(f"head: {res['faces']} faces, {res['vertices']} vertices; weights: {res['weights']} "
+          f"(width {res['width']}); torch threads {res['torch_threads']}; "
+          f"load average {res.get('load_average', ('?',))[0]:.1f}")
+    for k, v in t.items():
+        if k != "total":
+            print(f"  {k:13s} {v:7.2f} s")
+    print(f"  {'total':13s} {t['total']:7.2f} s  (+ {res['import_s']:.1f} s imports)  "
+          f"[target <= 15 s]")
+    print(f"  CPU time      {res['cpu_s']:7.2f} s  (user + system, all threads, imports "
+          "included: on a loaded machine, the wall time is what others leave us)")
+    print(f"  peak RSS      {res['peak_rss_bytes'] / 2**30:7.2f} GB  [target <= 4 GB]")
+    if a.out:
+        a.out.write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
