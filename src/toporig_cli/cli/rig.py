@@ -164,7 +164,9 @@ def rig_cli(
     else:
         if not out_dir.exists():
             out_dir.mkdir(parents=True)
-        outs = [out_dir / f"{p.stem}{OUT_SUFFIX}" for p in paths]
+        stems = [p.stem for p in paths]
+        outs = [out_dir / (f"{p.stem}{OUT_SUFFIX}" if stems.count(p.stem) == 1 else
+                           f"{p.stem}_{p.suffix[1:].lower()}{OUT_SUFFIX}") for p in paths]
     previews: list[Path | None] = [None] * len(paths)
     if preview is not None:
         if len(paths) == 1 and preview.suffix.lower() == ".png":
@@ -247,7 +249,7 @@ def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opt
     results.sort(key=lambda r: order.get(r["input"], 0))
     table = Table(title="toporig rig")
     for col in ("input", "output", "status", "targets", "faces", "seconds", "validator"):
-        table.add_column(col)
+        table.add_column(col, overflow="fold")
     for r in results:
         if r["ok"]:
             table.add_row(r["input"], r["output"], "[green]ok[/]", str(r["targets"]),
