@@ -57,19 +57,26 @@ def server_latency(viewer, mode: str, n: int = 15) -> dict[str, float]:
     return {"one_slider_s": statistics.median(one), "ten_controls_s": statistics.median(preset)}
 
 
-def browser_latency(viewer, browser: Browser, mode: str, n: int = 4) -> float:
+def browser_latency(viewer, browser: Browser, mode: str, n: int = 3) -> dict[str, float]:
+    """Median seconds from a slider change to (a) the page receiving the update over the
+    websocket, (b) the rendered pixels changing (coarse: screenshot polling)."""
     viewer.set_shading(mode)
     clip = {"x": 0, "y": 0, "width": 900, "height": 800}
-    browser("wait_stable", clip=clip, interval_ms=400, timeout_ms=60000)
-    times = []
+    browser("wait_stable", clip=clip, interval_ms=400, timeout_ms=240000)
+    arrive, pixels = [], []
     for i in range(n):
+        t_ms = time.time() * 1000
         t0 = time.perf_counter()
         viewer.set_weights({"jawOpen": 0.2 + 0.2 * i}, reset=True)
-        res = browser("wait_change", clip=clip, timeout_ms=30000, poll_ms=5)
+        res = browser("wait_change", clip=clip, timeout_ms=240000, poll_ms=5)
         assert res["changed"], "no change seen"
-        times.append(time.perf_counter() - t0)
-        browser("wait_stable", clip=clip, interval_ms=400, timeout_ms=60000)
-    return statistics.median(times)
+        pixels.append(time.perf_counter() - t0)
+        big = [f for f in browser("ws_frames", since=t_ms)["frames"] if f[1] > 10000]
+        if big:
+            arrive.append((big[-1][0] - t_ms) / 1000)
+        browser("wait_stable", clip=clip, interval_ms=400, timeout_ms=240000)
+    return {"websocket_s": statistics.median(arrive) if arrive else float("nan"),
+            "pixels_s": statistics.median(pixels)}
 
 
 def screenshot(paths: list[Path], out: Path) -> None:
@@ -120,8 +127,8 @@ def main() -> None:
                     browser("wait_canvas", timeout_ms=60000)
                     browser("eval", js=DISMISS)
                     for mode in ("Plain", "Texture"):
-                        results[f"browser_{mode}_s"] = browser_latency(viewer, browser, mode)
-                        print(mode, "browser", results[f"browser_{mode}_s"], flush=True)
+                        results[f"browser_{mode}"] = browser_latency(viewer, browser, mode)
+                        print(mode, "browser", results[f"browser_{mode}"], flush=True)
                 finally:
                     browser.close()
         finally:

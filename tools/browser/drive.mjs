@@ -8,6 +8,8 @@
 //   {"cmd": "wait_stable", "path": "c.png", "interval_ms": 300, "timeout_ms": 30000}
 //        screenshots until two in a row are identical (the page has finished redrawing)
 //   shot / wait_change / wait_stable take an optional "clip": {x, y, width, height}
+//   {"cmd": "ws_frames", "since": epoch_ms} -> {"frames": [[epoch ms, bytes], ...]} websocket
+//        frames the page received (viser's websocket lives in a worker; playwright sees it)
 //   {"cmd": "eval", "js": "..."}                         -> {"ok": true, "value": ...}
 //   {"cmd": "close"}
 // Environment: CHROMIUM (default /usr/bin/chromium).
@@ -22,6 +24,7 @@ const args = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-back
 let browser = null;
 let page = null;
 let last = null;
+const frames = []; // [epoch ms, bytes] of websocket frames the page received
 
 function reply(obj) { process.stdout.write(JSON.stringify(obj) + "\n"); }
 
@@ -30,6 +33,11 @@ async function handle(msg) {
     browser = await chromium.launch({ executablePath, args, headless: true });
     page = await browser.newPage({ viewport: { width: msg.width || 1280, height: msg.height || 800 } });
     page.on("console", (m) => process.stderr.write(`[console] ${m.text()}\n`));
+    page.setDefaultTimeout(msg.timeout_ms || 120000);
+    page.on("websocket", (ws) => ws.on("framereceived", (f) => {
+      frames.push([Date.now(), f.payload.length]);
+      if (frames.length > 10000) frames.splice(0, 5000);
+    }));
     await page.goto(msg.url, { waitUntil: "load", timeout: 60000 });
     return {};
   }
@@ -40,7 +48,7 @@ async function handle(msg) {
   if (msg.cmd === "shot") {
     const t0 = Date.now();
     last = await page.screenshot({ type: "png", clip: msg.clip });
-    writeFileSync(msg.path, last);
+    if (msg.path) writeFileSync(msg.path, last);
     return { ms: Date.now() - t0 };
   }
   if (msg.cmd === "wait_change") {
@@ -50,7 +58,7 @@ async function handle(msg) {
       const buf = await page.screenshot({ type: "png", clip: msg.clip });
       if (!last || !buf.equals(last)) {
         last = buf;
-        writeFileSync(msg.path, buf);
+        if (msg.path) writeFileSync(msg.path, buf);
         return { ms: Date.now() - t0, changed: true };
       }
       await new Promise((r) => setTimeout(r, msg.poll_ms || 20));
@@ -74,6 +82,10 @@ async function handle(msg) {
     last = prev;
     if (msg.path) writeFileSync(msg.path, prev);
     return { ms: Date.now() - t0, stable: false };
+  }
+  if (msg.cmd === "ws_frames") {
+    // frames received after epoch ms "since" (0: all)
+    return { frames: frames.filter((f) => f[0] >= (msg.since || 0)), now: Date.now() };
   }
   if (msg.cmd === "eval") {
     return { value: await page.evaluate(msg.js) };

@@ -6,7 +6,8 @@ Dimension letters: K = 53 ICT controls, N vertices of one primitive.
   ``controls.to_ict_name``, so ICT and ARKit spellings both work), in one folder per region
   (brow, eye, cheek, jaw, mouth, nose). Presets (``view.presets``), a reset button, a
   neutral/expression toggle, a shading choice (the asset's texture or vertex colors when it has
-  them, plain, or a displacement heat map) and a readout of the last update time and the largest displacement.
+  them, plain, or a displacement heat map) and a readout of the last update time and the
+  largest displacement.
 - Morph weights are evaluated on the server (``morphs.apply_morphs``) and the deformed
   vertices are pushed: plain shading updates a viser mesh's vertices in place; texture and heat
   map resend a small GLB per primitive (``view.glb``).
@@ -228,7 +229,8 @@ class Viewer:
             self.shading_dd = gui.add_dropdown("Shading", choices, initial_value=self.shading)
             self.readout = gui.add_markdown("")
         with gui.add_folder("Presets"):
-            self.preset_dd = gui.add_dropdown("Preset", tuple(PRESETS), initial_value="Smile + blink")
+            self.preset_dd = gui.add_dropdown("Preset", tuple(PRESETS),
+                                              initial_value="Smile + blink")
             apply_btn = gui.add_button("Apply preset")
             reset_btn = gui.add_button("Reset all")
         for region in REGIONS:
