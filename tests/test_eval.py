@@ -164,3 +164,35 @@ def test_rbf_on_ict_template_is_near_exact(ict_dir):
     for k in range(2):
         e, z = pair_error(pred[k], ref[k], scale), pair_error(0 * ref[k], ref[k], scale)
         assert e.mae < 0.1 * z.mae
+
+
+def test_reference_on_ict_head(ict_dir, tmp_path):
+    """An ICT head with two ARKit-named targets: the reference scores 0 against itself, RBF
+    beats zero, and the classifier's jawOpen score rises on the rendered jawOpen target."""
+    from toporig_cli.data.fitting import FIT_REGION
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.eval.baselines import RBFTransfer
+    from toporig_cli.eval.reference import evaluate_reference
+
+    ict = load_ict(ict_dir)
+    keep = np.zeros(ict.num_vertices, bool)
+    keep[: FIT_REGION[1] + 1] = True
+    lo, hi = ict.ranges["eyeballs"]
+    keep[lo:hi + 1] = True  # the detector needs eyes
+    ids = np.flatnonzero(keep)
+    remap = np.cumsum(keep) - 1
+    tris = remap[ict.triangles[keep[ict.triangles].all(1)]]
+    asset = Asset(path=tmp_path / "ict.obj", format="obj",
+                  primitives=[Primitive(positions=ict.neutral[ids], triangles=tris)])
+    d = np.stack([ict.expression(n)[ids] for n in ("jawOpen", "eyeBlink_L")])
+    path = tmp_path / "ict_ref.glb"
+    write_gltf(asset, [d], ["jawOpen", "eyeBlinkLeft"], path, normals=False)
+    rig = load_reference(path)
+    assert all(r["mae_0.01mm"] == 0 for r in compare_targets(rig.deltas, rig, 1.0))
+    res = evaluate_reference(rig, [RBFTransfer(ict), ZeroMethod()], semantic=True,
+                             up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    assert not res.failures, res.failures
+    rbf, zero = res.per_method["rbf"][-1], res.per_method["zero"][-1]
+    assert rbf["target"] == "mean" and rbf["mae_0.01mm"] < 0.5 * zero["mae_0.01mm"]
+    jaw = next(r for r in res.semantic["reference"]["rows"] if r["target"] == "jawOpen")
+    assert jaw["rise"] > 0.1 and jaw["top3"]
