@@ -118,6 +118,10 @@ def rig_cli(
         help="Also write a contact-sheet PNG (a folder for a batch).")] = None,
     heatmap: Annotated[bool, typer.Option(
         "--heatmap", help="Colour the contact sheet by displacement magnitude.")] = False,
+    up: Annotated[str | None, typer.Option(
+        help="The head's up axis (+Y, -Z, 'x,y,z', ...); searched when not given.")] = None,
+    forward: Annotated[str | None, typer.Option(
+        help="The direction the face looks (+Z, ...); searched when not given.")] = None,
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
     jobs: Annotated[int, typer.Option(help="Parallel processes for a batch.", min=1)] = 1,
@@ -132,6 +136,7 @@ def rig_cli(
 
     Example: toporig rig examples/head.glb -o head_rigged.glb --preview head_preview.png
     """
+    from toporig_cli.cli.landmarks import parse_axis
     from toporig_cli.controls import parse_controls
     from toporig_cli.rig.gaze import parse_gaze_max_deg
     from toporig_cli.rig.pipeline import RigOptions
@@ -158,7 +163,8 @@ def rig_cli(
         raise InputError(f"{output}: the output must be .glb or .gltf")
     opts = RigOptions(names=names, gaze=not no_gaze, mouth=not no_mouth,
                       replace_mouth=replace_mouth, controls=wanted, gaze_max_deg=limits,
-                      landmarks_path=landmarks, device=dev)
+                      landmarks_path=landmarks, device=dev, up=parse_axis(up, "--up"),
+                      forward=parse_axis(forward, "--forward"))
     if output is not None:
         outs = [output]
     else:
