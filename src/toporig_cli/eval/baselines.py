@@ -257,6 +257,12 @@ def make_methods(names: tuple[str, ...], weights: Path | None = None,
     out: list[Method] = []
     for n in names:
         if n == "toporig":
+            from toporig_cli.errors import WeightsError
+            from toporig_cli.model.checkpoint import bundled_weights
+
+            if weights is None and not bundled_weights().is_file():
+                raise WeightsError("this install has no bundled weights: pass --weights FILE "
+                                   "or leave toporig out of --methods")
             out.append(TopoRigMethod(weights, device))
         elif n == "transfer":
             out.append(FitTransfer(ict))
