@@ -3,6 +3,7 @@ viewer in headless Chromium (tools/browser/drive.mjs, playwright-core + Debian's
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
 import os
@@ -95,6 +96,37 @@ def test_cli_does_not_import_viser() -> None:
                            "print('viser' in sys.modules)"], capture_output=True, text=True,
                           timeout=60)
     assert proc.stdout.strip() == "False", proc.stderr
+
+
+@pytest.mark.skipif(importlib.util.find_spec("viser") is None, reason="viser not installed")
+def test_viewer_compare_presets_and_shading(rigged: Path, tmp_path: Path) -> None:
+    from toporig_cli.view.server import serve
+
+    other = make_rigged_head(tmp_path / "arkit.glb", 24, 32, textured=False,
+                             names=tuple(n if n != "browInnerUp_L" else "browInnerUpLeft"
+                                         for n in ICT_NAMES))
+    viewer = serve([rigged, other], port=_free_port())
+    try:
+        a, b = viewer.rigs
+        assert b.offset[0] > 20.0 * 1.19 and a.offset[0] == 0  # sphere width 20, 20% gap
+        assert set(viewer.sliders) == set(ICT_NAMES)
+        assert [k for k in ("Texture", "Plain", "Heat map") if k == viewer.shading] == ["Texture"]
+        assert b.kinds == ["plain"] and a.kinds == ["texture"]  # b has no texture
+        viewer.set_weights(preset_weights("Surprise"), reset=True)
+        assert viewer.sliders["browInnerUp_R"].value == pytest.approx(0.9)
+        assert viewer.vmax > 0
+        viewer.set_shading("Heat map")
+        assert a.kinds == b.kinds == ["heat"]
+        viewer.set_weights({}, reset=True)
+        assert viewer.vmax == 0 and not viewer.weights.any()
+        viewer.set_weights({"jawOpen": 1.0})
+        moved = viewer.vmax
+        viewer._set_expression(False)
+        assert viewer.vmax == 0 and viewer.weights[ICT_NAMES.index("jawOpen")] == 1.0
+        viewer._set_expression(True)
+        assert viewer.vmax == pytest.approx(moved)
+    finally:
+        viewer.close()
 
 
 # -- the real viewer in a real browser ---------------------------------------------------------
