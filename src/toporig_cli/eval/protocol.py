@@ -85,7 +85,8 @@ def sample_head(sample: Sample) -> Head:
     return Head(vertices=np.asarray(sample.vertices, np.float64),
                 faces=np.asarray(sample.faces, np.int64),
                 landmarks=lm if np.isfinite(lm).all(1).sum() >= 4 else None,
-                up=np.asarray(sample.up, np.float64), forward=np.asarray(sample.forward, np.float64),
+                up=np.asarray(sample.up, np.float64),
+                forward=np.asarray(sample.forward, np.float64),
                 name=sample.id)
 
 
@@ -213,13 +214,15 @@ def summary(run: EvalRun) -> dict:
         controls = list(dict.fromkeys(r.control for r in recs))
         for stream in STREAMS:
             for c in controls:
-                sel = [r for r in recs if r.control == c and (stream == "all" or r.stream == stream)]
+                sel = [r for r in recs
+                       if r.control == c and (stream == "all" or r.stream == stream)]
                 if not sel:
                     continue
                 zsel = [zero[_key(r)] for r in sel if _key(r) in zero]
                 row = {"method": m, "stream": stream, "control": c}
                 for j, mk in enumerate(MASK_KEYS):
-                    s, z = summarize([r.errors[j] for r in sel]), summarize([r.errors[j] for r in zsel])
+                    s = summarize([r.errors[j] for r in sel])
+                    z = summarize([r.errors[j] for r in zsel])
                     row.update({f"{mk}_mae_mm": s["mae_mm"], f"{mk}_q95_mm": s["q95_mm"],
                                 f"{mk}_pairs": s["pairs"], f"{mk}_zero_mae_mm": z["mae_mm"],
                                 f"{mk}_zero_q95_mm": z["q95_mm"]})
