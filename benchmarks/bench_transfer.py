@@ -3,11 +3,12 @@
 Each case: neutral + random identity (N(0,1) over the 100 modes), face+head region plus
 eyeballs, pymeshlab isotropic remesh, random similarity (scale 0.005-30, any rotation).
 The known answer is ICT's deltas at the remeshed vertices by closest-point barycentric
-interpolation on the identity's triangles. Errors are in mm at 240 mm head height (extent of
+interpolation on the identity's triangles of the same part (a remeshed eyeball component reads
+ICT's eyeball, not the eyelid touching it); ``plain_ref_*`` use the closest point over all
+triangles. Errors are in mm at 240 mm head height (extent of
 the remeshed neutral along its up axis), per control on vertices whose reference displacement
 exceeds 0.01 mm, then averaged over the 45 learned controls; the zero-displacement baseline is
-scored on the same mask. ``normal_ref_*`` use a reference whose closest point must face the
-same way as the vertex (so a vertex on one lip never reads the other where the lips touch).
+scored on the same mask.
 
     python benchmarks/bench_transfer.py --identities 3 [--landmarks detect|exact68] [--out r.json]
 """
@@ -25,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from fitting_cases import (random_similarity, reference_deltas,  # noqa: E402
-                           reference_deltas_normal, region_mesh, remesh, score)
+from fitting_cases import (part_ids, random_similarity, reference_deltas,  # noqa: E402
+                           region_mesh, remesh, score)
 
 from toporig_cli import controls  # noqa: E402
 from toporig_cli.data import fitting as F  # noqa: E402
@@ -48,12 +49,13 @@ def main() -> None:
     kidx = [controls.ICT_NAMES.index(n) for n in names]
     anchors = (F.TemplateAnchors.from_vertices(ict.landmarks68)
                if args.landmarks == "exact68" else F.ict_landmark_anchors(ict))
-    rows, per_control = [], []
+    rows, per_control, per_control_zero = [], [], []
     for i in range(args.identities):
         rng = np.random.default_rng(args.seed + i)
         v, f, ids = region_mesh(ict, rng.normal(size=100))
         rv, rf = remesh(v, f, edges[i % len(edges)], iterations=4)
-        ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv)
+        d_ict = ict.expressions[kidx][:, ids].astype(np.float64)
+        ref = reference_deltas(v, f, d_ict, rv, rf, part_ids(ids))
         sim = random_similarity(rng)
         tv = sim.apply(rv)
         t0 = time.perf_counter()
@@ -68,22 +70,22 @@ def main() -> None:
         t_all = time.perf_counter() - t0
         pred = sim.inverse().apply_vectors(res.deltas)
         s = score(pred, ref, 240.0 / np.ptp(rv[:, 1]))
-        ref_n = reference_deltas_normal(v, f, ict.expressions[kidx][:, ids].astype(np.float64),
-                                        rv, F.vertex_normals(rv, rf))
-        sn = score(pred, ref_n, 240.0 / np.ptp(rv[:, 1]))
+        sn = score(pred, reference_deltas(v, f, d_ict, rv), 240.0 / np.ptp(rv[:, 1]))
         row = {"identity": i, "vertices": len(rv), "edge_cm": edges[i % len(edges)],
                "mae_mm": float(np.nanmean(s["mae"])), "q95_mm": float(np.nanmean(s["q95"])),
                "zero_mae_mm": float(np.nanmean(s["zero_mae"])),
                "zero_q95_mm": float(np.nanmean(s["zero_q95"])),
-               "normal_ref_mae_mm": float(np.nanmean(sn["mae"])),
-               "normal_ref_q95_mm": float(np.nanmean(sn["q95"])),
-               "normal_ref_zero_mae_mm": float(np.nanmean(sn["zero_mae"])),
+               "plain_ref_mae_mm": float(np.nanmean(sn["mae"])),
+               "plain_ref_q95_mm": float(np.nanmean(sn["q95"])),
+               "plain_ref_zero_mae_mm": float(np.nanmean(sn["zero_mae"])),
                "detect_s": t_det, "fit_transfer_s": res.timings["total"], "total_s": t_all}
         rows.append(row)
         per_control.append(s["mae"])
+        per_control_zero.append(s["zero_mae"])
         print(json.dumps({k: round(x, 4) if isinstance(x, float) else x
                           for k, x in row.items()}), flush=True)
     pc = np.nanmean(np.stack(per_control), axis=0)
+    pz = np.nanmean(np.stack(per_control_zero), axis=0)
     summary = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k.endswith(("_mm",
                                                                                        "_s"))}
     summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -92,9 +94,14 @@ def main() -> None:
                                  for k, x in summary.items()}))
     print("worst controls (MAE mm):", ", ".join(f"{names[k]} {pc[k]:.3f}"
                                                 for k in np.argsort(-pc)[:8]))
+    rel = pc / pz
+    print("worst controls (MAE / zero MAE):", ", ".join(f"{names[k]} {rel[k]:.2f}"
+                                                      for k in np.argsort(-rel)[:8]))
     if args.out:
         args.out.write_text(json.dumps({"summary": summary, "cases": rows, "per_control_mae_mm":
-                                        dict(zip(names, map(float, pc)))}, indent=1))
+                                        dict(zip(names, map(float, pc))),
+                                        "per_control_zero_mae_mm":
+                                        dict(zip(names, map(float, pz)))}, indent=1))
 
 
 if __name__ == "__main__":

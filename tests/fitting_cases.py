@@ -41,15 +41,43 @@ def remesh(v: np.ndarray, f: np.ndarray, edge_cm: float, iterations: int = 6):
 
 
 def reference_deltas(src_v: np.ndarray, src_f: np.ndarray, deltas: np.ndarray,
-                     query: np.ndarray) -> np.ndarray:
+                     query: np.ndarray, query_faces: np.ndarray | None = None,
+                     src_part: np.ndarray | None = None) -> np.ndarray:
     """ICT ``deltas`` (K, R, 3) evaluated at ``query`` (Q, 3) by closest-point barycentric
-    interpolation on the source triangles: (K, Q, 3)."""
+    interpolation on the source triangles: (K, Q, 3).
+
+    With ``query_faces`` (the query mesh's triangles) and ``src_part`` (R,) part ids, each
+    connected component of the query mesh reads only the part most of its vertices are
+    nearest to (a remeshed eyeball never reads the eyelid that touches it).
+    """
     import trimesh
+
+    if query_faces is not None and src_part is not None:
+        from scipy.spatial import cKDTree
+
+        from toporig_cli.data.fitting import mesh_components
+
+        comp = mesh_components(query_faces, len(query))
+        near = src_part[cKDTree(src_v).query(query)[1]]
+        votes = np.zeros((comp.max() + 1, src_part.max() + 1))
+        np.add.at(votes, (comp, near), 1)
+        qpart = votes.argmax(1)[comp]
+        fpart = src_part[src_f[:, 0]]
+        out = np.zeros((len(deltas), len(query), 3))
+        for p in np.unique(qpart):
+            sel = qpart == p
+            out[:, sel] = reference_deltas(src_v, src_f[fpart == p], deltas, query[sel])
+        return out
 
     mesh = trimesh.Trimesh(src_v, src_f, process=False)
     closest, _, fid = trimesh.proximity.closest_point(mesh, query)
     bary = trimesh.triangles.points_to_barycentric(mesh.triangles[fid], closest)
     return np.einsum("kqjc,qj->kqc", deltas[:, src_f[fid], :], bary)
+
+
+def part_ids(ids: np.ndarray) -> np.ndarray:
+    """(M,) part of each ICT vertex id in ``ids``: 0 face/head, 1 eyeballs, 2 teeth/gums."""
+    return np.where(ids >= EYES[0], 1, np.where(ids > REGION_END, 2, 0))
 
 
 def reference_deltas_normal(src_v: np.ndarray, src_f: np.ndarray, deltas: np.ndarray,

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fitting_cases import random_similarity, reference_deltas, region_mesh, remesh, score
+from fitting_cases import (part_ids, random_similarity, reference_deltas, region_mesh, remesh,
+                           score)
 from toporig_cli import controls
 from toporig_cli.data import fitting as F
 from toporig_cli.errors import InputError, LandmarkError
@@ -95,7 +96,8 @@ def known_case(ict):
     v, f, ids = region_mesh(ict, rng.normal(size=20))
     rv, rf = remesh(v, f, 0.5, iterations=4)
     kidx = [controls.ICT_NAMES.index(n) for n in controls.LEARNED]
-    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv)
+    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv, rf,
+                           part_ids(ids))
     sim = random_similarity(rng)
     return dict(v=v, ids=ids, rv=rv, rf=rf, ref=ref, sim=sim, to_mm=240.0 / np.ptp(rv[:, 1]))
 

@@ -458,8 +458,9 @@ class TransferConfig:
     sigma: float = 0.25
     max_dist: float = 1.5
     min_dot: float = 0.0
-    eye_mask_radius: float = 3.0
-    """Eye controls move only target vertices within this distance of their eye's seam."""
+    eye_mask_radius: float = 1.5
+    """Eyelid controls of one eye do not move target vertices within this distance of the
+    other eye's seam."""
 
 
 def transfer_deltas(target: np.ndarray, target_normals: np.ndarray, target_labels: np.ndarray,
@@ -545,8 +546,10 @@ def _seams_for(count: int) -> dict:
 def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
               names: Sequence[str], ict_neutral: np.ndarray, ict_deltas: np.ndarray,
               radius: float) -> np.ndarray:
-    """(K, V) float mask: for eyelid controls, 1 within ``radius`` of the eye seam that the
-    control moves (picked by where its ICT delta is largest), smoothly 0 beyond 1.5 radius."""
+    """(K, V) float mask: an eyelid control (``eye*`` but not gaze) may not move the *other*
+    eye: 0 within ``radius`` of the other eye's seam, rising to 1 at 1.5 ``radius``. Which
+    eye a control moves is where its ICT delta peaks. (A mask around the control's own eye
+    cut real cheek and brow motion of eyeSquint/eyeBlink in our measurements.)"""
     mask = np.ones((len(names), len(target_ict)))
     curves = {}
     for k, (upper, lower) in seams.items():
@@ -555,15 +558,17 @@ def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
         mid = 0.5 * (landmarks[list(upper)] + landmarks[list(lower)])
         if np.isfinite(mid).all():
             curves[k] = _densify(mid)
-    if not curves:
+    if len(curves) < 2:
         return mask
+    dist = {k: cKDTree(c).query(target_ict)[0] for k, c in curves.items()}
     for c, name in enumerate(names):
         if not name.startswith("eye") or name.startswith("eyeLook"):
             continue
         peak = ict_neutral[np.argmax(np.linalg.norm(ict_deltas[c], axis=1))]
-        eye = min(curves, key=lambda k: np.linalg.norm(curves[k] - peak, axis=1).min())
-        d, _ = cKDTree(curves[eye]).query(target_ict)
-        mask[c] = np.clip((1.5 * radius - d) / (0.5 * radius), 0.0, 1.0)
+        own = min(curves, key=lambda k: np.linalg.norm(curves[k] - peak, axis=1).min())
+        for other in curves:
+            if other != own:
+                mask[c] *= np.clip((dist[other] - radius) / (0.5 * radius), 0.0, 1.0)
     return mask
 
 
