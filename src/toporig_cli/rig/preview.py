@@ -17,7 +17,7 @@ import numpy as np
 from toporig_cli.landmarks.render import (DEFAULT_BASE_COLOR, RayTarget, frame_mesh, render,
                                           render_heatmap_colors)
 
-CELL = 256
+CELL = 200
 COLUMNS = 8
 LABEL_H = 22
 
