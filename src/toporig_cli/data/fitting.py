@@ -8,13 +8,18 @@ Stages, each a plain function:
      sparse linear solves of
         w_surf |v - NN(v)|^2 + w_rev |v_NN(s) - s|^2 + w_lm |B v - p|^2 + w_prop |v - (v + D)|^2
         + lam |L (v - v0)|^2
+        + w_border |v_b - NN_border(v_b)|^2
      (L: uniform one-ring Laplacian, B: landmark anchors, D: landmark residuals spread with a
-     spatially decaying Gaussian), with a stiffness schedule; the last solves use a denser
-     target sampling (refinement).
+     spatially decaying Gaussian, v_b: template border vertices at the mouth/eye openings),
+     with a stiffness schedule; the last solves use a denser target sampling (refinement).
+     Correspondences are trimmed (percentile and max distance) and must agree in normal.
   3. Blendshape-preserving identity deformation: the fitted neutral carries ICT's expression
      deltas unchanged (v^k = v^0 + Delta + delta^k, so deltas are ICT's own).
   4. ``transfer_deltas``: Gaussian-weighted interpolation (sigma, K nearest, max distance) of
-     the fitted ICT deltas onto the target's vertices, then semantic corrections.
+     the fitted ICT deltas onto the target's vertices, with semantic corrections: ICT's
+     eyeballs, teeth and gums ride along with the fit, and a target component lying mostly on
+     one of them (its own eyeballs or teeth) draws only from it; eyelid controls of one eye
+     never move the other eye.
 
 Closely separated surfaces (upper/lower lip, upper/lower eyelid) never exchange
 correspondences: every point near a lip or eye seam gets a side label (above or below the seam
@@ -573,13 +578,15 @@ def _eye_mask(target_ict: np.ndarray, landmarks: np.ndarray, seams: dict,
 
 
 def _carry_part(neutral: np.ndarray, fitted: np.ndarray, part: np.ndarray,
-                sigma: float = 1.5) -> np.ndarray:
-    """Carry an unfitted ICT part (vertex ids (E,), e.g. the eyeballs) along with the fitted
-    region: each side of it (split by the sign of x, so each eyeball moves on its own)
-    translates by the Gaussian-weighted region displacement at its centre. Returns (E, 3)."""
+                sigma: float = 1.5, split: bool = False) -> np.ndarray:
+    """Carry an unfitted ICT part (vertex ids (E,), e.g. the teeth) along with the fitted
+    region: it translates by the Gaussian-weighted region displacement at its centre; with
+    ``split`` each side (sign of x: each eyeball) moves on its own. Returns (E, 3)."""
     disp = fitted - neutral[: len(fitted)]
     out = neutral[part].copy()
-    for side in (neutral[part, 0] < 0, neutral[part, 0] >= 0):
+    sides = (neutral[part, 0] < 0, neutral[part, 0] >= 0) if split else \
+        (np.ones(len(part), bool),)
+    for side in sides:
         if not side.any():
             continue
         c = neutral[part[side]].mean(0)
@@ -675,7 +682,8 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
         [np.zeros(hi + 1, np.int64)]
     for g, (part, default) in enumerate(CARRIED_PARTS, start=1):
         ids = np.arange(*_range(ict, part, default))
-        full[ids] = _carry_part(neutral, fitted, ids, 1.5 if part == "eyeballs" else 3.0)
+        eyes = part == "eyeballs"
+        full[ids] = _carry_part(neutral, fitted, ids, 1.5 if eyes else 3.0, split=eyes)
         src_ids.append(ids)
         src_nrm.append(vertex_normals(full, tris[np.isin(tris, ids).all(1)])[ids])
         src_group.append(np.full(len(ids), g, np.int64))
@@ -685,7 +693,7 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
 
     # 4. transfer to the target topology + semantic corrections: a target component that lies
     # mostly on ICT's eyeballs (teeth, gums) draws only from them, lip/lid sides never mix,
-    # eyelid controls are masked to their eye.
+    # eyelid controls never move the other eye.
     up = np.array([0.0, 1.0, 0.0])
     fit_lm = template_anchors.evaluate(full)
     src_lab = seam_labels(src, fit_lm, up, seams, SEAM_RADIUS, SEAM_DEAD_ZONE)
