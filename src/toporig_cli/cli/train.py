@@ -28,9 +28,13 @@ def train_cli(
                                               "see --vertex-budget).", min=1)] = _DEFAULTS.batch,
     vertex_budget: Annotated[int, typer.Option(help="Vertices x AU queries per forward pass.")] = _DEFAULTS.vertex_budget,
     width: Annotated[int, typer.Option(help="Hidden width of every MLP.", min=8)] = _DEFAULTS.width,
+    dropout: Annotated[float, typer.Option(help="Dropout of every MLP (paper: 0.3).", min=0.0,
+                                           max=0.9)] = _DEFAULTS.dropout,
     lr: Annotated[Optional[float], typer.Option(help="Peak learning rate (default 5e-4).")] = None,
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = _DEFAULTS.device,
     seed: Annotated[int, typer.Option()] = _DEFAULTS.seed,
+    val_meshes: Annotated[int, typer.Option(help="Validation meshes, spread over the val split.",
+                                            min=1)] = _DEFAULTS.val_meshes,
     threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: all).",
                                                    min=1)] = None,
     max_minutes: Annotated[Optional[float], typer.Option(help="Stop after this much training time.")] = None,
@@ -54,7 +58,8 @@ def train_cli(
     from toporig_cli.train.report import plot_curves
 
     cfg = TrainConfig(data=data, out=out, stage=stage, init=init, epochs=epochs, batch=batch,
-                      vertex_budget=vertex_budget, width=width, lr=lr, device=device, seed=seed, threads=threads,
+                      vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
+                      val_meshes=val_meshes,
                       max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),
                       data_fraction=data_fraction, landmarks=not no_landmarks,
                       fourier=not no_fourier, resume=resume)

@@ -24,6 +24,7 @@ class TrainConfig:
     device: str = "cpu"
     threads: int | None = None  # torch CPU threads; 1 is fastest on a loaded machine
     width: int = 128
+    dropout: float = 0.3
     val_meshes: int = 12
     checkpoint_minutes: float = 3.0
     max_minutes: float | None = None

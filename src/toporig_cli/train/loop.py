@@ -158,7 +158,8 @@ def train(cfg: TrainConfig, on_progress=None) -> dict:
     if not train_set:
         raise DataError(f"{cfg.data}: no training samples for streams {cfg.streams}")
 
-    net_cfg = NetworkConfig(width=cfg.width, global_width=cfg.width, cond_width=cfg.width)
+    net_cfg = NetworkConfig(width=cfg.width, global_width=cfg.width, cond_width=cfg.width,
+                            dropout=cfg.dropout)
     net = TopoRigNet(net_cfg).to(cfg.device)
     if cfg.init:
         init_net, _ = load_weights(cfg.init, cfg.device)
