@@ -44,6 +44,29 @@ def expand_inputs(items: list[str]) -> list[Path]:
     return unique
 
 
+def control_list(spec: str) -> tuple[str, ...]:
+    """``--controls``: ICT or ARKit names; the ARKit sums (browInnerUp, cheekPuff) stand for
+    both their ICT sources, and tongueOut is kept as is (made from the inserted tongue)."""
+    from toporig_cli.controls import ICT_NAMES, parse_controls
+
+    tokens = [t.strip() for t in spec.split(",") if t.strip()]
+    extra: list[str] = []
+    plain = []
+    for t in tokens:
+        key = t.replace(" ", "").lower()
+        if key in ("browinnerup", "cheekpuff"):
+            base = "browInnerUp" if key == "browinnerup" else "cheekPuff"
+            extra += [base + "_L", base + "_R"]
+        elif key == "tongueout":
+            extra.append("tongueOut")
+        else:
+            plain.append(t)
+    ict = parse_controls(",".join(plain), default=()) if plain else ()
+    keep = set(ict) | set(extra)
+    return tuple(n for n in ICT_NAMES if n in keep) + (("tongueOut",) if "tongueOut" in keep
+                                                       else ())
+
+
 _WORKER: dict = {}
 
 
@@ -137,7 +160,6 @@ def rig_cli(
     Example: toporig rig examples/head.glb -o head_rigged.glb --preview head_preview.png
     """
     from toporig_cli.cli.landmarks import parse_axis
-    from toporig_cli.controls import parse_controls
     from toporig_cli.rig.gaze import parse_gaze_max_deg
     from toporig_cli.rig.pipeline import RigOptions
     from toporig_cli.rig.predict import resolve_device
@@ -146,12 +168,10 @@ def rig_cli(
     if names not in ("ict", "arkit"):
         raise InputError(f"--names must be ict or arkit, got {names!r}")
     try:
-        wanted = parse_controls(controls) if controls else None
+        wanted = control_list(controls) if controls else None
         limits = parse_gaze_max_deg(gaze_max_deg)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    if controls and names == "arkit" and "tongueout" in controls.lower():
-        wanted = tuple(wanted or ()) + ("tongueOut",)
     dev = resolve_device(device)
     if (output is None) == (out_dir is None):
         raise InputError("give exactly one of -o/--output (one input) or --out-dir (batch)")

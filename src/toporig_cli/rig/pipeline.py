@@ -296,7 +296,7 @@ def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, 
 
     learned_needed = sorted({s for src in sources for s in src if s in LEARNED},
                             key=ICT_NAMES.index)
-    jaw_needed = sorted(set(learned_needed) | set(mo.JAW_CONTROLS), key=ICT_NAMES.index)
+    jaw_needed = learned_needed  # the controls the network runs for (jaw motion per control)
     with timer("features"):
         from toporig_cli.model.inputs import mesh_inputs
 
@@ -313,6 +313,8 @@ def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, 
         learned[:, eye_ids] = 0.0
         # lower-jaw rigid motion of every learned control (identity for non-jaw controls)
         try:
+            if not jaw_needed:
+                raise LandmarkError("no learned controls")
             neutral_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm,
                                                  exclude_vertices=oral_ids)
             moved_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm, deltas=learned,
@@ -321,7 +323,8 @@ def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, 
                                   neutral_jaw, moved_jaw, controls=list(jaw_needed))
             rot, trans = tt.rotations, tt.translations
         except LandmarkError as exc:
-            log.warning("%s: jaw coupling off: %s", asset.path, exc)
+            if jaw_needed:
+                log.warning("%s: jaw coupling off: %s", asset.path, exc)
             rot = np.tile(np.eye(3), (len(jaw_needed), 1, 1))
             trans = np.zeros((len(jaw_needed), 3))
         if len(oral_ids):
