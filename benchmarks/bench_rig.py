@@ -45,7 +45,8 @@ run = rig_file(Path(args["head"]), Path(args["out"]), net, RigOptions(), meta=me
                validate=args["validate"])
 ru = resource.getrusage(resource.RUSAGE_SELF)
 peak = ru.ru_maxrss * 1024
-print(json.dumps({"timings": run.timings, "cpu_s": ru.ru_utime + ru.ru_stime, "import_s": t_import, "peak_rss_bytes": peak,
+print(json.dumps({"timings": run.timings, "cpu_s": ru.ru_utime + ru.ru_stime,
+                  "import_s": t_import, "peak_rss_bytes": peak,
                   "targets": run.targets, "faces": run.faces, "vertices": run.vertices,
                   "width": net.cfg.width, "validator": run.validator,
                   "torch_threads": torch.get_num_threads()}))

@@ -4,7 +4,8 @@
 
 head: a random ICT PCA identity (seed 7) + a mild stylizing warp (``data.identities``), skin
 (face + head/neck + eye sockets) and eyeballs, isotropically remeshed with pymeshlab
-(``data.remesh``) to ~20k faces, vertex-coloured (skin tone; white sclera, brown iris), cylindrical UVs.
+(``data.remesh``) to ~20k faces, vertex-coloured (skin tone; white sclera, brown iris),
+cylindrical UVs.
 cartoon: another identity (seed 11) with cartoon proportions (big eyes, wide jaw, small chin),
 skin and eyeballs (scaled by the warp with the sockets), remeshed to ~16k faces.
 Needs ICT FaceKit (``toporig_cli.data.ict.find_ict``).

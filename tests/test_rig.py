@@ -18,7 +18,7 @@ import pytest
 import trimesh
 
 import readback
-from toporig_cli.controls import ARKIT_NAMES, GAZE, ICT_NAMES
+from toporig_cli.controls import ARKIT_NAMES, ICT_NAMES
 from toporig_cli.core.asset import Asset, Primitive
 from toporig_cli.export.gltf import write_gltf
 from toporig_cli.io import load_asset
