@@ -80,18 +80,15 @@ def browser_latency(viewer, browser: Browser, mode: str, n: int = 3) -> dict[str
 
 
 def screenshot(paths: list[Path], out: Path) -> None:
-    viewer = serve(paths, port=_port())
+    viewer = serve(paths, port=_port(), expanded=("brow", "cheek", "jaw"))
     browser = Browser()
     try:
-        browser("open", url=f"http://127.0.0.1:{viewer.port}/", width=1400, height=900)
+        browser("open", url=f"http://127.0.0.1:{viewer.port}/", width=1400, height=1000)
         browser("wait_canvas", timeout_ms=60000)
         browser("eval", js=DISMISS)
-        viewer.set_weights({"jawOpen": 0.35, "mouthSmile_L": 0.8, "mouthSmile_R": 0.8,
-                            "eyeBlink_L": 0.6, "browInnerUp_L": 0.7, "browInnerUp_R": 0.7,
-                            "cheekSquint_L": 0.4, "cheekSquint_R": 0.4})
-        # open the Mouth folder too, so moved sliders show (the Jaw folder starts open)
-        browser("eval", js="[...document.querySelectorAll('*')].filter(e => e.children.length "
-                           "== 0 && e.textContent.trim() === 'Mouth').forEach(e => e.click())")
+        viewer.set_weights({"jawOpen": 0.3, "mouthSmile_L": 0.8, "mouthSmile_R": 0.8,
+                            "mouthUpperUp_L": 0.3, "eyeBlink_L": 0.6, "browInnerUp_L": 0.7,
+                            "browInnerUp_R": 0.7, "cheekSquint_L": 0.4, "cheekSquint_R": 0.4})
         browser("wait_stable", path=str(out), interval_ms=800, timeout_ms=90000)
     finally:
         browser.close()
@@ -101,11 +98,16 @@ def screenshot(paths: list[Path], out: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--skip-browser", action="store_true")
+    ap.add_argument("--screenshot-only", action="store_true")
     ap.add_argument("--screenshot", type=Path, default=None)
     ap.add_argument("--compare", type=Path, action="append", default=[])
     ap.add_argument("--out", type=Path, default=ROOT / "examples" / "viewer.png")
     args = ap.parse_args()
     results: dict[str, object] = {}
+    if args.screenshot_only:
+        screenshot([args.screenshot, *args.compare], args.out)
+        print("wrote", args.out)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         head = make_rigged_head(Path(tmp) / "head100k.glb", 224, 224)

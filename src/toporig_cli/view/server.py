@@ -87,7 +87,7 @@ class Viewer:
     """The running viewer (see the module docstring). Thread-safe ``set_weights``."""
 
     def __init__(self, rigs: list[RigView], host: str = "127.0.0.1", port: int = 8080,
-                 verbose: bool = False) -> None:
+                 verbose: bool = False, expanded: tuple[str, ...] = ("jaw",)) -> None:
         import viser
 
         self.rigs = rigs
@@ -107,7 +107,7 @@ class Viewer:
                                         verbose=verbose)
         self.port = self.server.get_port()
         self._setup_scene()
-        self._setup_gui(has_texture)
+        self._setup_gui(has_texture, expanded)
         self.redraw()
 
     # -- scene -------------------------------------------------------------------------------
@@ -117,7 +117,7 @@ class Viewer:
         pts = np.concatenate([p.positions + r.offset for r in self.rigs for p in r.prims])
         lo, hi = pts.min(0), pts.max(0)
         center, extent = (lo + hi) / 2, float(np.max(hi - lo))
-        s.initial_camera.position = tuple(center + np.array([0.0, 0.0, 1.6 * extent + 1e-6]))
+        s.initial_camera.position = tuple(center + np.array([0.0, 0.0, 1.2 * extent + 1e-6]))
         s.initial_camera.look_at = tuple(center)
         s.initial_camera.up = (0.0, 1.0, 0.0)
         if len(self.rigs) > 1:
@@ -218,7 +218,7 @@ class Viewer:
             raise
 
     # -- gui ---------------------------------------------------------------------------------
-    def _setup_gui(self, has_texture: bool) -> None:
+    def _setup_gui(self, has_texture: bool, expanded: tuple[str, ...]) -> None:
         gui = self.server.gui
         present = set().union(*(r.controls() for r in self.rigs))
         self.sliders: dict[str, Any] = {}
@@ -237,7 +237,7 @@ class Viewer:
             names = [n for n in ICT_NAMES if n in present and BY_NAME[n].region == region]
             if not names:
                 continue
-            with gui.add_folder(region.capitalize(), expand_by_default=region in ("jaw",)):
+            with gui.add_folder(region.capitalize(), expand_by_default=region in expanded):
                 for n in names:
                     s = gui.add_slider(n, min=0.0, max=1.0, step=0.01, initial_value=0.0)
                     s.on_update(self._slider_cb(n))
@@ -299,6 +299,7 @@ class Viewer:
 
 
 def serve(paths: list[Path], host: str = "127.0.0.1", port: int = 8080,
-          verbose: bool = False) -> Viewer:
-    """Load the rigs and start the viewer (returns at once; the server runs in threads)."""
-    return Viewer(load_rigs(paths), host=host, port=port, verbose=verbose)
+          verbose: bool = False, expanded: tuple[str, ...] = ("jaw",)) -> Viewer:
+    """Load the rigs and start the viewer (returns at once; the server runs in threads).
+    ``expanded``: regions whose slider folders start open."""
+    return Viewer(load_rigs(paths), host=host, port=port, verbose=verbose, expanded=expanded)
