@@ -33,8 +33,8 @@ from toporig_cli.model.checkpoint import load_weights, save_weights
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
 from toporig_cli.rig.pipeline import RigOptions, rig_file
 args = json.loads(sys.argv[1])
-if args["threads"]:
-    torch.set_num_threads(args["threads"])
+from toporig_cli.rig.predict import auto_threads
+torch.set_num_threads(args["threads"] or auto_threads())  # as `toporig rig` does
 t_import = time.perf_counter() - t0
 if args["weights"]:
     net, meta = load_weights(Path(args["weights"]))
@@ -66,7 +66,8 @@ def main() -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--width", type=int, default=128, help="untrained width without weights")
     ap.add_argument("--faces", type=int, default=100_000)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch threads (0: as `toporig rig`, predict.auto_threads)")
     ap.add_argument("--no-validate", action="store_true")
     ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "toporig_bench")
     ap.add_argument("--out", type=Path, default=None, help="also write the results as JSON")

@@ -61,9 +61,10 @@ def net(weights_file):
 
 def _rig(path: Path, out: Path, net, opts: RigOptions):
     asset = load_asset(path)
-    result, mesh, lm = rig_asset(asset, net[0], opts, meta=net[1])
-    written = write_rig(asset, mesh, result, out)
-    return {"asset": asset, "result": result, "mesh": mesh, "lm": lm, "out": out,
+    result = rig_asset(asset, net[0], opts, meta=net[1])
+    written = write_rig(asset, result, out)
+    return {"asset": asset, "result": result, "mesh": result.welded, "lm": result.landmarks,
+            "out": out,
             "report": written["validator"], "src": path}
 
 

@@ -202,6 +202,11 @@ def rig_cli(
             previews = [preview / f"{o.stem}.png" for o in outs]
 
     if len(paths) == 1:
+        import torch
+
+        from toporig_cli.rig.predict import auto_threads
+
+        torch.set_num_threads(auto_threads())
         _single(paths[0], outs[0], previews[0], opts, weights, heatmap, force, dev)
         return
     _batch(paths, outs, previews, opts, weights, heatmap, force, dev, jobs)

@@ -225,20 +225,22 @@ def output_plan(opts: RigOptions) -> tuple[tuple[str, ...], list[tuple[str, ...]
 # The rig.
 
 
-def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, *,
-              meta: dict | None = None, welded: WeldedMesh | None = None,
-              landmarks: LandmarkSet | None = None) -> tuple[RigResult, WeldedMesh, LandmarkSet]:
+def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
+              options: RigOptions | None = None, *, meta: dict | None = None,
+              welded: WeldedMesh | None = None,
+              landmarks: LandmarkSet | None = None) -> RigResult:
     """Rig one loaded asset (see the module docstring for the stages).
 
     Args:
         asset: from ``io.load_asset``.
-        net: the network (``model.checkpoint.load_weights``), on ``options.device``.
+        net: the network (``model.checkpoint.load_weights``) on ``options.device``, or a
+            weights path, or None for the bundled weights.
         options: ``RigOptions``.
-        meta: the weights' sidecar (for ``train_config.fourier``).
+        meta: the weights' sidecar (for ``train_config.fourier``) when ``net`` is a network.
         welded, landmarks: reuse precomputed ones.
     Returns:
-        (RigResult with (K, V, 3) welded deltas and the added parts, the welded mesh, the
-        landmarks). Raises LandmarkError when no face is found.
+        RigResult with (K, V, 3) welded deltas, the added parts, the welded mesh and the
+        landmarks. Raises LandmarkError when no face is found, WeightsError for bad weights.
     """
     from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
     from toporig_cli.rig import gaze as gz
@@ -247,6 +249,10 @@ def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, 
     from toporig_cli.rig.procedural_mouth import build_inner_mouth
 
     opts = options or RigOptions()
+    if net is None or isinstance(net, (str, Path)):
+        from toporig_cli.model.checkpoint import load_weights
+
+        net, meta = load_weights(Path(net) if net is not None else None, opts.device)
     timer = _Timer()
     info: dict = {}
     names, sources = output_plan(opts)
@@ -404,18 +410,19 @@ def rig_asset(asset: Asset, net: TopoRigNet, options: RigOptions | None = None, 
                                                    zip(names, sources)),
                        deltas=deltas, extras=extras, eye_vertices=eye_ids,
                        oral_vertices=oral_ids.astype(np.int64), jaw_rotations=jaw_r,
-                       jaw_translations=jaw_t, timings=timer.timings, info=info)
-    return result, mesh, lm
+                       jaw_translations=jaw_t, timings=timer.timings, info=info,
+                       welded=mesh, landmarks=lm)
+    return result
 
 
-def write_rig(asset: Asset, mesh: WeldedMesh, result: RigResult, out: Path,
-              validate: bool = True) -> dict:
+def write_rig(asset: Asset, result: RigResult, out: Path, validate: bool = True) -> dict:
     """Write the rig as glTF/GLB (``export.gltf.write_gltf``), then run the Khronos validator
     when it is installed. Returns {"files": [...], "validator": {...} or None}; timings go to
     ``result.timings["export"]`` / ``["validate"]``."""
     from toporig_cli.export.gltf import write_gltf
 
     t0 = time.perf_counter()
+    mesh = result.welded
     targets = mesh.scatter(result.deltas)
     files = write_gltf(asset, targets, list(result.names), out, extra_primitives=result.extras,
                        welded=mesh)
@@ -460,8 +467,9 @@ def rig_file(path: Path, out: Path, net: TopoRigNet, options: RigOptions | None 
     start = time.perf_counter()
     asset = load_asset(path)
     t_load = time.perf_counter() - start
-    result, mesh, lm = rig_asset(asset, net, options, meta=meta)
-    written = write_rig(asset, mesh, result, out, validate=validate)
+    result = rig_asset(asset, net, options, meta=meta)
+    mesh, lm = result.welded, result.landmarks
+    written = write_rig(asset, result, out, validate=validate)
     timings = {"load": t_load, **result.timings}
     if preview is not None:
         from toporig_cli.core.files import atomic_write_bytes

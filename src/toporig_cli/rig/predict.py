@@ -35,6 +35,24 @@ def chunk_for(num_vertices: int, width: int = 128, budget_bytes: float = 1.5e9) 
     return int(np.clip(budget_bytes // per, 1, DEFAULT_CHUNK))
 
 
+def auto_threads() -> int:
+    """Torch CPU threads for one rig: the cores the other processes leave free (cpu count minus
+    the 1-minute load average, at least 1, at most torch's default). On a busy machine one
+    thread is much faster than two that wait on each other at every barrier (measured on the
+    2-core dev box at load ~5: the 100k-face network stage 18.5 s with 1 thread, 31.6 s with
+    2). ``OMP_NUM_THREADS`` set by the user wins."""
+    import os
+
+    if os.environ.get("OMP_NUM_THREADS"):
+        return torch.get_num_threads()
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return torch.get_num_threads()
+    free = (os.cpu_count() or 1) - load
+    return int(np.clip(round(free), 1, torch.get_num_threads()))
+
+
 def resolve_device(device: str | None) -> str:
     """"cpu", "cuda" (or "cuda:N"); None picks cuda when available. Raises WeightsError when
     cuda is asked for and missing."""

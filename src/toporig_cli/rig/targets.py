@@ -9,6 +9,7 @@ inner mouth pieces), used by ``rig.gaze``, ``rig.procedural_mouth`` and ``export
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -85,6 +86,9 @@ class RigResult:
         jaw_rotations, jaw_translations: (K, 3, 3), (K, 3) lower-jaw rigid motion per target.
         timings: {stage: seconds}.
         info: JSON-able notes (eyes found or inserted, mouth kept/inserted, landmarks source).
+        welded: the ``core.weld.WeldedMesh`` the deltas index (``welded.scatter`` maps them to
+            the input's primitives).
+        landmarks: the ``landmarks.schema.LandmarkSet`` used (anchors on ``welded.faces``).
     """
 
     names: tuple[str, ...]
@@ -97,6 +101,8 @@ class RigResult:
     jaw_translations: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    welded: Any = None
+    landmarks: Any = None
 
     @property
     def num_targets(self) -> int:
