@@ -45,7 +45,8 @@ run = rig_file(Path(args["head"]), Path(args["out"]), net, RigOptions(), meta=me
                validate=args["validate"])
 ru = resource.getrusage(resource.RUSAGE_SELF)
 peak = ru.ru_maxrss * 1024
-print(json.dumps({"timings": run.timings, "cpu_s": ru.ru_utime + ru.ru_stime,
+print(json.dumps({"timings": run.timings, "stage_cpu_s": run.info.get("cpu_s", {}),
+                  "cpu_s": ru.ru_utime + ru.ru_stime,
                   "import_s": t_import, "peak_rss_bytes": peak,
                   "targets": run.targets, "faces": run.faces, "vertices": run.vertices,
                   "width": net.cfg.width, "validator": run.validator,
@@ -99,9 +100,12 @@ def main() -> None:
     print(f"head: {res['faces']} faces, {res['vertices']} vertices; weights: {res['weights']} "
           f"(width {res['width']}); torch threads {res['torch_threads']}; "
           f"load average {res.get('load_average', ('?',))[0]:.1f}")
+    cpu = res.get("stage_cpu_s", {})
+    print(f"  {'stage':13s} {'wall':>7s}   {'CPU':>7s}")
     for k, v in t.items():
         if k != "total":
-            print(f"  {k:13s} {v:7.2f} s")
+            c = f"{cpu[k]:7.2f} s" if k in cpu else ""
+            print(f"  {k:13s} {v:7.2f} s {c}")
     print(f"  {'total':13s} {t['total']:7.2f} s  (+ {res['import_s']:.1f} s imports)  "
           f"[target <= 15 s]")
     print(f"  CPU time      {res['cpu_s']:7.2f} s  (user + system, all threads, imports "

@@ -84,16 +84,21 @@ class RigOptions:
 
 
 class _Timer:
+    """Wall seconds and process CPU seconds (all threads) per stage; CPU time says what a stage
+    costs when other jobs share the machine."""
+
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
 
     @contextmanager
     def __call__(self, stage: str) -> Iterator[None]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
             self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+            self.cpu[stage] = self.cpu.get(stage, 0.0) + time.process_time() - c0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -412,6 +417,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                        oral_vertices=oral_ids.astype(np.int64), jaw_rotations=jaw_r,
                        jaw_translations=jaw_t, timings=timer.timings, info=info,
                        welded=mesh, landmarks=lm)
+    result.info["cpu_s"] = {k: round(v, 3) for k, v in timer.cpu.items()}
     return result
 
 
@@ -421,12 +427,13 @@ def write_rig(asset: Asset, result: RigResult, out: Path, validate: bool = True)
     ``result.timings["export"]`` / ``["validate"]``."""
     from toporig_cli.export.gltf import write_gltf
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     mesh = result.welded
     targets = mesh.scatter(result.deltas)
     files = write_gltf(asset, targets, list(result.names), out, extra_primitives=result.extras,
                        welded=mesh)
     result.timings["export"] = time.perf_counter() - t0
+    result.info.setdefault("cpu_s", {})["export"] = round(time.process_time() - c0, 3)
     report = None
     if validate:
         from toporig_cli.export.validate import ValidatorMissing, count_errors, validate_gltf
