@@ -345,3 +345,36 @@ def test_split_decoder_matches_network():
                                  chunk_vertices=2)
     assert np.abs(slow).max() > 0
     np.testing.assert_allclose(fast, slow, atol=1e-5 * np.abs(slow).max())
+
+
+def test_existing_mouth_is_kept_rigid_or_replaced(head, net):
+    """A head that already has an inner mouth (ours, written into the input as separate
+    primitives): it is detected and jaw-coupled, or ``replace_mouth`` adds ours as well."""
+    parts = [x for x in head["result"].extras if x.role in
+             ("mouth_bag", "gums_upper", "teeth_upper", "gums_lower", "teeth_lower", "tongue")]
+    prims = list(head["asset"].primitives) + [x.to_primitive() for x in parts]
+    asset = Asset(path=head["asset"].path, format="glb", primitives=prims)
+    opts = RigOptions(controls=("jawOpen", "mouthSmile_L"), gaze=False)
+    res = rig_asset(asset, net[0], opts, meta=net[1], landmarks=head["lm"])
+    assert res.info["mouth"] == "kept", res.info
+    found = res.info["oral_parts"]
+    assert found["upper_teeth"] > 0 and found["lower_teeth"] > 0
+    assert not any(x.role.startswith("teeth") for x in res.extras)
+    mesh = res.welded
+    offsets = np.cumsum([0] + [len(p.positions) for p in prims])
+    roles = [x.role for x in parts]
+    lower = mesh.corner_maps[len(head["asset"].primitives) + roles.index("teeth_lower")]
+    upper = mesh.corner_maps[len(head["asset"].primitives) + roles.index("teeth_upper")]
+    assert offsets[-1] == asset.num_vertices
+    q = mesh.vertices[lower]
+    for j in range(len(res.names)):
+        moved = q + res.deltas[j, lower]
+        r, t = lower_jaw_rigid_motion(q, moved)
+        assert np.abs(q @ r.T + t - moved).max() < 1e-5 * float(np.ptp(q, axis=0).max())
+    assert np.abs(res.deltas[:, upper]).max() == 0
+    assert np.abs(res.deltas[res.names.index("mouthSmile_L"), lower]).max() == 0
+    replaced = rig_asset(asset, net[0], RigOptions(controls=("jawOpen",), gaze=False,
+                                                    replace_mouth=True),
+                         meta=net[1], landmarks=head["lm"])
+    assert replaced.info["mouth"].startswith("inserted")
+    assert any(x.role == "teeth_lower" for x in replaced.extras)
