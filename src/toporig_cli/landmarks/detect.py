@@ -176,9 +176,12 @@ def shared_detector(blendshapes: bool = False) -> FaceDetector:
 
 @atexit.register
 def close_shared_detectors() -> None:
-    """Close the process-wide detectors (registered with ``atexit``)."""
+    """Close the process-wide detectors (registered with ``atexit``). At interpreter exit
+    MediaPipe may already have lost its executor ("cannot schedule new futures after
+    shutdown"); the process is ending, so that is not worth a message."""
     for det in list(_shared.values()):
-        det.close()
+        with contextlib.suppress(RuntimeError):
+            det.close()
     _shared.clear()
 
 
