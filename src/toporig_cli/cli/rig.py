@@ -149,7 +149,7 @@ def rig_cli(
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
     jobs: Annotated[int, typer.Option(help="Parallel processes for a batch.", min=1)] = 1,
 ) -> None:
-    """Rig HEAD: 45 learned FACS blendshapes, 8 rigid gaze targets and an inner mouth with
+    """Rig each input head: 45 learned FACS blendshapes, 8 rigid gaze targets and an inner mouth with
     rigid teeth, written as glTF morph targets (mesh.extras.targetNames).
 
     The input's vertices, triangles, UVs and materials are kept byte-identical; inserted
