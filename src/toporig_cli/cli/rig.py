@@ -116,7 +116,8 @@ def rig_cli(
     output: Annotated[Path | None, typer.Option(
         "-o", "--output", help="Output .glb/.gltf (one input).", dir_okay=False)] = None,
     out_dir: Annotated[Path | None, typer.Option(
-        "--out-dir", help=f"Output folder for a batch: <stem>{OUT_SUFFIX} per input.",
+        "--out-dir", help=f"Output folder for a batch: `STEM{OUT_SUFFIX}` per input "
+        f"(`STEM_EXT{OUT_SUFFIX}` when stems repeat).",
         file_okay=False)] = None,
     weights: Annotated[Path | None, typer.Option(
         help="Weights (.safetensors + .json sidecar); default: the bundled weights.",
