@@ -378,3 +378,41 @@ def test_existing_mouth_is_kept_rigid_or_replaced(head, net):
                          meta=net[1], landmarks=head["lm"])
     assert replaced.info["mouth"].startswith("inserted")
     assert any(x.role == "teeth_lower" for x in replaced.extras)
+
+
+def test_missing_eyes_get_inserted_eyeballs(head, net):
+    """The head without its eyeballs (landmarks reused; those that sat on the eyes dropped):
+    an eyeball is inserted behind each opening, rotates rigidly for gaze, and stays still
+    for the other controls."""
+    from dataclasses import replace
+
+    src, mesh, lm = head["asset"].primitives[0], head["mesh"], head["lm"]
+    eyes = np.zeros(len(src.positions), bool)
+    eyes[np.isin(mesh.corner_maps[0], head["result"].eye_vertices)] = True
+    assert eyes.any() and not eyes[: np.argmax(eyes)].any()  # eyes come after the skin
+    keep_f = ~eyes[src.triangles].any(1)
+    n = int(np.argmax(eyes))
+    prim = Primitive(positions=src.positions[:n], triangles=src.triangles[keep_f],
+                     uv=src.uv[:n], colors=src.colors[:n], name="skin")
+    asset = Asset(path=head["asset"].path, format="glb", primitives=[prim])
+    n_faces = int(keep_f.sum())
+    gone = lm.face >= n_faces
+    lm2 = replace(lm, face=np.where(gone, -1, lm.face), points=np.where(gone[:, None], np.nan,
+                                                                         lm.points))
+    res = rig_asset(asset, net[0], RigOptions(controls=("eyeLookUp_L", "eyeLookIn_R",
+                                                        "jawOpen")),
+                    meta=net[1], landmarks=lm2)
+    assert [e["inserted"] for e in res.info["eyes"]] == [True, True]
+    balls = [x for x in res.extras if x.role == "eyeball"]
+    assert sorted(x.side for x in balls) == ["left", "right"]
+    assert len(res.eye_vertices) == 0
+    for x in balls:
+        e = next(e for e in res.info["eyes"] if e["side"] == x.side)
+        c, r = np.array(e["center"]), e["radius"]
+        for j, name in enumerate(res.names):
+            d = x.deltas[j]
+            np.testing.assert_allclose(np.linalg.norm(x.positions + d - c, axis=1),
+                                       np.linalg.norm(x.positions - c, axis=1), atol=1e-4 * r)
+            ours = name.startswith("eyeLook") and name.endswith("_L" if x.side == "left"
+                                                                 else "_R")
+            assert (np.abs(d).max() > 0.05 * r) == ours, (x.side, name)

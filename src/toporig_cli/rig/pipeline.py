@@ -360,7 +360,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         deltas = np.zeros((k, v_count, 3), np.float32)
         eye_extras = [(e_i, x_i, x) for e_i, e in enumerate(eyes)
                       for x_i, x in enumerate(e.extras)]
-        extra_d = [np.zeros((k, len(x.positions), 3)) for _, x in eye_extras]
+        extra_d = [np.zeros((k, len(x.positions), 3)) for _, _, x in eye_extras]
         mouth_d = [np.zeros((k, len(x.positions), 3)) for x in mouth_parts]
         jaw_r = np.tile(np.eye(3), (k, 1, 1))
         jaw_t = np.zeros((k, 3))
