@@ -129,6 +129,46 @@ def test_viewer_compare_presets_and_shading(rigged: Path, tmp_path: Path) -> Non
         viewer.close()
 
 
+@pytest.mark.skipif(importlib.util.find_spec("viser") is None, reason="viser not installed")
+def test_view_command_serves_and_stops(rigged: Path, tmp_path: Path) -> None:
+    import signal
+    import urllib.request
+
+    port = _free_port()
+    proc = subprocess.Popen(["toporig", "view", str(rigged), "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert proc.stdout is not None
+        deadline = time.time() + 60
+        line = ""
+        while time.time() < deadline and "toporig view: http" not in line:
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, "toporig view exited early"
+        assert f"http://127.0.0.1:{port}" in line, line
+        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=20).read()
+        assert b"<html" in page.lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=30)
+    assert rc == 0
+
+
+def test_view_refuses_a_mesh_without_targets(tmp_path: Path) -> None:
+    from toporig_cli.core.asset import Asset, Primitive
+    from toporig_cli.export.gltf import write_gltf
+
+    pos, tri, uv = uv_sphere(8, 8)
+    asset = Asset(path=tmp_path / "src.obj", format="obj",
+                  primitives=[Primitive(positions=pos, triangles=tri, uv=uv)])
+    plain = tmp_path / "plain.glb"
+    write_gltf(asset, [np.zeros((0, len(pos), 3))], [], plain)
+    from toporig_cli.errors import InputError
+    from toporig_cli.view.server import load_rigs
+
+    with pytest.raises(InputError, match="no morph target"):
+        load_rigs([plain])
+
+
 # -- the real viewer in a real browser ---------------------------------------------------------
 
 def _browser_skip_reason() -> str | None:
@@ -168,6 +208,8 @@ class Browser:
         assert line, f"browser driver died during {cmd}"
         res = json.loads(line)
         assert res["ok"], res
+        if os.environ.get("TOPORIG_BROWSER_TRACE"):
+            print(f"browser {cmd}: {res.get('ms', '')} ms {res.get('shots', '')}", flush=True)
         return res
 
     def close(self) -> None:
@@ -207,10 +249,10 @@ def test_viewer_in_headless_chromium(rigged: Path, tmp_path: Path) -> None:
     try:
         assert viewer.server.get_port() == viewer.port
         t0 = time.perf_counter()
-        browser("open", url=f"http://127.0.0.1:{viewer.port}/", width=1000, height=700)
+        browser("open", url=f"http://127.0.0.1:{viewer.port}/", width=800, height=560)
         browser("wait_canvas", timeout_ms=60000)
         browser("eval", js=DISMISS)
-        clip = {"x": 0, "y": 0, "width": 640, "height": 700}  # left of the GUI panel
+        clip = {"x": 0, "y": 0, "width": 460, "height": 560}  # left of the GUI panel
         browser("wait_stable", path=str(tmp_path / "neutral.png"), clip=clip, interval_ms=500,
                 timeout_ms=60000)
         before = _image(tmp_path / "neutral.png")

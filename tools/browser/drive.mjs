@@ -69,13 +69,15 @@ async function handle(msg) {
     // screenshots every interval_ms until two in a row are identical
     const t0 = Date.now();
     let prev = await page.screenshot({ type: "png", clip: msg.clip });
+    const shots = [Date.now() - t0];
     while (Date.now() - t0 < (msg.timeout_ms || 30000)) {
       await new Promise((r) => setTimeout(r, msg.interval_ms || 300));
       const buf = await page.screenshot({ type: "png", clip: msg.clip });
+      shots.push(Date.now() - t0);
       if (buf.equals(prev)) {
         last = buf;
         if (msg.path) writeFileSync(msg.path, buf);
-        return { ms: Date.now() - t0, stable: true };
+        return { ms: Date.now() - t0, stable: true, shots };
       }
       prev = buf;
     }

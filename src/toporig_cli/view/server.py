@@ -30,6 +30,7 @@ import numpy as np
 
 from toporig_cli.animate.anim import target_mix
 from toporig_cli.controls import BY_NAME, ICT_NAMES, to_ict_name
+from toporig_cli.errors import InputError
 from toporig_cli.view.glb import display_texture, heat_colors, mesh_glb
 from toporig_cli.view.morphs import MorphPrimitive, apply_morphs, read_morphs
 from toporig_cli.view.presets import PRESETS, preset_weights
@@ -72,15 +73,23 @@ class RigView:
 
 
 def load_rigs(paths: list[Path]) -> list[RigView]:
-    """Read every rig and lay them side by side along x (gap: 20% of the widest)."""
+    """Read every rig and lay them side by side along x (gap: 20% of the widest).
+
+    Raises:
+        InputError: unreadable files, or no rig has a target named after a control.
+    """
     loaded = [read_morphs(p) for p in paths]
     widths = []
     for prims in loaded:
         pts = np.concatenate([p.positions for p in prims])
         widths.append((pts.min(0), pts.max(0)))
     step = 1.2 * max(float(hi[0] - lo[0]) for lo, hi in widths)
-    return [RigView(label=Path(p).name, prims=prims, offset=np.array([i * step, 0.0, 0.0]))
+    rigs = [RigView(label=Path(p).name, prims=prims, offset=np.array([i * step, 0.0, 0.0]))
             for i, (p, prims) in enumerate(zip(paths, loaded))]
+    if not any(r.controls() for r in rigs):
+        raise InputError(f"{paths[0]}: no morph target is named after an ICT/ARKit control; "
+                         "nothing to drive (rig it first with `toporig rig`)")
+    return rigs
 
 
 class Viewer:
@@ -175,7 +184,8 @@ class Viewer:
             if h is None:
                 rgb = tuple(int(round(255 * c)) for c in p.color[:3])
                 h = self.server.scene.add_mesh_simple(name, verts, p.triangles, color=rgb,
-                                                      side="double", position=tuple(r.offset))
+                                                      side="double", position=tuple(r.offset),
+                                                      cast_shadow=False, receive_shadow=False)
             else:
                 h.vertices = verts.astype(np.float32)
         else:
@@ -187,7 +197,8 @@ class Viewer:
             # new node is added and the old one removed once the new one has had time to load
             self._serial += 1
             new = self.server.scene.add_glb(f"{name}_{self._serial}", data,
-                                            position=tuple(r.offset))
+                                            position=tuple(r.offset), cast_shadow=False,
+                                            receive_shadow=False)
             if h is not None:
                 timer = threading.Timer(GLB_SWAP_S, h.remove)
                 timer.daemon = True
