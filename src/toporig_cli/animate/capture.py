@@ -10,7 +10,7 @@ Formats (chosen by content, not suffix):
   ``Timecode`` is ``HH:MM:SS:FF.sss`` (frame FF plus a sub-frame fraction at the timecode rate;
   the rate is inferred from the largest FF seen, 24/25/30/50/60, unless ``timecode_fps`` is
   given) or plain seconds. Times are shifted so the first frame is at 0 s. Rotations are read as
-  radians (as the app writes them).
+  radians (our reading of the app's export; not checked against an Apple/Epic reference).
 - **Weights CSV**: header ``time`` (seconds) or ``frame`` (then ``fps`` is needed), then one
   column per control, ICT (``jawOpen``, ``eyeBlink_L``) or ARKit (``eyeBlinkLeft``) names in any
   case; optional ``HeadYaw``/... columns as above.
