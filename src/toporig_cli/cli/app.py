@@ -7,6 +7,7 @@ import os
 import sys
 
 import typer
+from rich.markup import escape
 
 from toporig_cli import __version__
 from toporig_cli.cli.common import console_err
@@ -56,9 +57,10 @@ for _module in _command_modules():
 def main() -> None:
     """Console-script entry point: run the app, turning our errors into one line and a code."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # a command's typer.Exit(code) comes back here
     except ToporigError as exc:
-        console_err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        console_err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False,
+                          soft_wrap=True)
         sys.exit(exc.exit_code)
     except (KeyboardInterrupt, BrokenPipeError):
         sys.exit(130)
@@ -75,6 +77,7 @@ def main() -> None:
             sys.exit(exc.exit_code)
         if os.environ.get("TOPORIG_DEBUG"):
             raise
-        console_err.print(f"[bold red]internal error:[/] {type(exc).__name__}: {exc} "
+        console_err.print(f"[bold red]internal error:[/] {type(exc).__name__}: {escape(str(exc))} "
                           "(set TOPORIG_DEBUG=1 for a traceback)", highlight=False, soft_wrap=True)
         sys.exit(70)
+    sys.exit(code if isinstance(code, int) else 0)
