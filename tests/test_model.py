@@ -172,3 +172,27 @@ def test_train_command_writes_weights_and_resumes(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, [*args[:5], "--epochs", "3", "--width", "16", "--resume"])
     assert result.exit_code == 0, result.output
     assert json.loads((run / "state.json").read_text())["step"] == 12
+
+
+def test_ddp_two_gloo_processes_on_cpu(tmp_path: Path) -> None:
+    """`torchrun --nproc-per-node 2 toporig train ...` trains with DDP (gloo) and nothing more."""
+    import shutil
+    import socket
+    import subprocess
+
+    toporig = shutil.which("toporig")
+    if toporig is None:
+        pytest.skip("the toporig console script is not installed")
+    data = write_synthetic_dataset(tmp_path / "data", identities=6)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+           "--master-addr", "127.0.0.1", "--master-port", str(port), toporig, "train",
+           "--data", str(data), "--out", str(tmp_path / "run"), "--epochs", "2", "--width", "16",
+           "--threads", "1"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    state = json.loads((tmp_path / "run" / "state.json").read_text())
+    assert state["step"] == 8  # 8 training meshes over 2 ranks, 2 epochs
+    assert (tmp_path / "run" / "best.safetensors").is_file()
