@@ -1,4 +1,4 @@
-"""``toporig data build``: generate the training set from ICT FaceKit."""
+"""``toporig data build`` and ``toporig data coarsen``: the training set from ICT FaceKit."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import typer
 
 from toporig_cli.cli.app import app
 from toporig_cli.cli.common import console, progress
+from toporig_cli.errors import InputError
 
 data_app = typer.Typer(no_args_is_help=True, help="Training data from ICT FaceKit.")
 app.add_typer(data_app, name="data")
@@ -69,3 +70,30 @@ def build_cmd(
     console.print(f"{out}: {c['identities']} identities, {c['samples']} samples "
                   f"({c['ict']} ict, {c['transfer']} transfer), {c['bytes'] / 1e6:.1f} MB, "
                   f"{c['failed_identities']} failed, {c['landmark_fallback']} landmark fallbacks")
+
+
+@data_app.command("coarsen")
+def coarsen_cmd(
+    src: Annotated[Path, typer.Argument(help="Data directory made by `toporig data build`.",
+                                        exists=True, file_okay=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Coarse copy to write (resumed if "
+                                                          "it exists).")],
+    lo: Annotated[int, typer.Option(help="Smallest vertex budget.", min=200)] = 2000,
+    hi: Annotated[int, typer.Option(help="Largest vertex budget.", min=200)] = 5000,
+    seed: Annotated[int, typer.Option(help="Seed of the per-sample vertex budgets.")] = 0,
+) -> None:
+    """Coarse copy of a data set (2k-5k vertices a mesh) so a CPU trains on many AU queries per
+    step; the shipped weights were trained this way.
+
+    Example: toporig data coarsen data_cache/d1 --out data_cache/d1_lo
+    """
+    from toporig_cli.data.coarsen import coarsen_dataset
+
+    if out.resolve() == src.resolve():
+        raise InputError(f"{out}: the coarse copy must not overwrite its source")
+    with progress() as bar:
+        task = bar.add_task("coarsening", total=None, info="")
+        manifest = coarsen_dataset(src, out, lo=lo, hi=hi, seed=seed,
+                                   on_progress=lambda done, total: bar.update(
+                                       task, completed=done, total=total))
+    console.print(f"{out}: {len(manifest['samples'])} coarse samples")
