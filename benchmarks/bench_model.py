@@ -2,7 +2,7 @@
 10k-, 50k- and 200k-vertex heads (targets: 50k in <= 5 s on 2 cores), plus peak memory at 1M
 vertices (target <= 4 GB, AU-chunked).
 
-Heads are subdivided/decimated icospheres squashed into a head-like ellipsoid with random
+Heads are UV spheres squashed into a head-like ellipsoid with random
 landmarks: the network's cost depends on vertex count and width, not on the shape.
 
     python benchmarks/bench_model.py [--weights W] [--sizes 10000,50000,200000] [--big 1000000]
@@ -22,8 +22,8 @@ import numpy as np
 def head(num_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     import trimesh
 
-    sub = int(np.ceil(np.log(max(num_vertices - 2, 10) / 10) / np.log(4)))
-    mesh = trimesh.creation.icosphere(subdivisions=sub)
+    side = int(np.sqrt(num_vertices / 2))  # a [side, side] UV sphere has ~2 side^2 vertices
+    mesh = trimesh.creation.uv_sphere(count=[side, side])
     v = mesh.vertices * np.array([8.0, 11.0, 9.0])
     f = mesh.faces
     lmk = v[np.random.default_rng(0).choice(len(v), 478, replace=False)]
@@ -69,7 +69,7 @@ def training_step(weights: str | None) -> None:
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
     from toporig_cli.model.inputs import mesh_inputs
 
-    for n, b in ((3000, 16), (12000, 4)):
+    for n, b in ((3000, 16), (12000, 4)):  # the shipped run's 2k-5k meshes x 16 AUs
         v, f, lmk = head(n)
         inp = mesh_inputs(v, f, lmk)
         target = torch.randn(b, len(v), 3) * 1e-3
