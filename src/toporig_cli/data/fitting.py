@@ -48,6 +48,7 @@ from scipy.spatial import cKDTree
 
 from toporig_cli import controls as ctl
 from toporig_cli.errors import InputError, LandmarkError
+from toporig_cli.features.geometry import vertex_normals
 
 log = logging.getLogger(__name__)
 
@@ -145,16 +146,6 @@ def align_landmarks(src: np.ndarray, dst: np.ndarray, trim_percentile: float = 8
 # --------------------------------------------------------------------------------------------
 # Geometry helpers
 # --------------------------------------------------------------------------------------------
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) of triangles (F, 3)."""
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
-                  vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    vn = np.zeros_like(vertices)
-    for c in range(3):
-        np.add.at(vn, faces[:, c], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-
 
 def uniform_laplacian(faces: np.ndarray, n: int) -> sp.csr_matrix:
     """(n, n) one-ring operator L = I - D^-1 A, so (L d)_i = d_i - mean_{j in N(i)} d_j."""

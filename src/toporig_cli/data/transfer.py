@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from toporig_cli.controls import ICT_NAMES
+from toporig_cli.features.geometry import vertex_normals
 
 EYE_MASKED: tuple[str, ...] = tuple(n for n in ICT_NAMES if n.startswith("eye"))
 """Controls whose transferred motion is restricted to their ICT support (eyelid masks)."""
@@ -62,15 +63,6 @@ def face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.maximum(length, 1e-30)
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals."""
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    out = np.zeros_like(v, dtype=np.float64)
-    for k in range(3):
-        np.add.at(out, f[:, k], n)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-30)
 
 
 def closest_point_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray,

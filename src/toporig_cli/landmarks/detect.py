@@ -163,6 +163,7 @@ class FaceDetector:
 
 _shared: dict[bool, FaceDetector] = {}
 _shared_lock = threading.Lock()
+_exit_hook = False
 
 
 def shared_detector(blendshapes: bool = False) -> FaceDetector:
@@ -171,6 +172,13 @@ def shared_detector(blendshapes: bool = False) -> FaceDetector:
         det = _shared.get(blendshapes)
         if det is None or det._landmarker is None:
             det = _shared[blendshapes] = FaceDetector(blendshapes=blendshapes)
+            global _exit_hook
+            if not _exit_hook:
+                # Threading's exit hooks run in reverse order of registration, before atexit's:
+                # registered after MediaPipe started its executor, this closes the graphs while
+                # that executor still takes work (otherwise FaceLandmarker.__del__ complains).
+                threading._register_atexit(close_shared_detectors)
+                _exit_hook = True
         return det
 
 
