@@ -20,7 +20,9 @@ def train_cli(
     data: Annotated[Path, typer.Option("--data", help="Folder made by `toporig data build`.",
                                        exists=True, file_okay=False)],
     out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
-    stage: Annotated[int, typer.Option(help="1: mesh supervision (paper stage 1).", min=1, max=1)] = 1,
+    stage: Annotated[int, typer.Option(help="1: mesh supervision. 2: from a stage-1 --init, adds "
+                                            "eyelid image supervision and refinement streams.",
+                                       min=1, max=2)] = 1,
     init: Annotated[Optional[Path], typer.Option(help="Start from these weights (.safetensors).",
                                                  exists=True, dir_okay=False)] = None,
     epochs: Annotated[int, typer.Option(help="Passes over the training meshes.", min=1)] = _DEFAULTS.epochs,
@@ -44,6 +46,12 @@ def train_cli(
     no_landmarks: Annotated[bool, typer.Option("--no-landmarks", help="Ablation: zero landmark features.")] = False,
     no_fourier: Annotated[bool, typer.Option("--no-fourier", help="Ablation: zero Fourier features.")] = False,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT's last checkpoint.")] = False,
+    image_pairs: Annotated[Optional[Path], typer.Option(
+        "--image-pairs", file_okay=False, exists=True,
+        help="Stage 2: image pairs DIR/<sample id>/{camera.json,neutral.png,<control>.png} "
+             "(e.g. edited photos); default: rendered into OUT/image_pairs.")] = None,
+    image_meshes: Annotated[int, typer.Option(help="Stage 2: training meshes to render image "
+                                                    "pairs for (0: all).", min=0)] = _DEFAULTS.image_meshes,
 ) -> None:
     """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
 
@@ -52,7 +60,11 @@ def train_cli(
     minutes; --resume continues after a kill. Under `torchrun --nproc-per-node N` it trains with
     DDP (gloo on CPU, NCCL on CUDA).
 
+    Stage 2 renders (or reads, --image-pairs) a neutral and an expressed view per eye-region
+    control, detects eyelid landmarks on both and takes dense optical flow between them.
+
     Example: toporig train --data data/ --out runs/r1 --epochs 20
+             toporig train --data data/ --out runs/r2 --stage 2 --init runs/r1/best.safetensors --epochs 10
     """
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
@@ -62,11 +74,15 @@ def train_cli(
                       val_meshes=val_meshes,
                       max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),
                       data_fraction=data_fraction, landmarks=not no_landmarks,
-                      fourier=not no_fourier, resume=resume)
+                      fourier=not no_fourier, resume=resume, image_pairs=image_pairs,
+                      image_meshes=image_meshes)
+    cfg.check()
     with progress() as bar:
         task = bar.add_task("training", total=None, info="loading data")
         state = train(cfg, on_progress=lambda done, total, info: bar.update(
-            task, completed=done, total=total, info=info))
+            task, completed=done, total=total, info=info),
+            on_images=lambda done, total: bar.update(task, completed=done, total=total,
+                                                     info="rendering image pairs"))
     plot_curves(out / "log.jsonl", out / "curves.png")
     console.print(f"done: {state['step']} steps in {state['elapsed_s'] / 60:.1f} min; "
                   f"best validation MAE {state['best_val_mae']} mm -> {out / 'best.safetensors'}")

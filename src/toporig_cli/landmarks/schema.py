@@ -18,6 +18,14 @@ from toporig_cli.errors import InputError
 NUM_LANDMARKS = 478
 FORMAT = "toporig-landmarks/1"
 
+EYE_CORNERS: dict[str, tuple[int, int]] = {"right": (33, 133), "left": (263, 362)}
+"""Outer and inner corner of the subject's right and left eye."""
+LID_PAIRS: dict[str, tuple[tuple[int, int], ...]] = {
+    "right": ((161, 163), (160, 144), (159, 145), (158, 153), (157, 154)),
+    "left": ((388, 390), (387, 373), (386, 374), (385, 380), (384, 381)),
+}
+"""(upper, lower) eyelid landmarks facing each other across each eye's opening."""
+
 
 @dataclass
 class LandmarkSet:

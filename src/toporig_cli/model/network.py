@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 import torch
 from torch import nn
 
@@ -31,6 +33,13 @@ class NetworkConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def control_vectors(controls: np.ndarray | torch.Tensor, device: str | torch.device = "cpu"
+                    ) -> torch.Tensor:
+    """c_AU: (B,) ICT control indices -> (B, 53) one-hot control vectors."""
+    ids = torch.as_tensor(controls, dtype=torch.int64, device=device)
+    return torch.eye(NUM_CONTROLS, device=device)[ids]
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int, dropout: float) -> nn.Sequential:

@@ -19,7 +19,7 @@ from toporig_cli.controls import ICT_NAMES, NUM_CONTROLS
 from toporig_cli.errors import WeightsError
 from toporig_cli.features.landmark_features import FOURIER_BANDS
 from toporig_cli.model.inputs import MeshInputs, mesh_inputs
-from toporig_cli.model.network import TopoRigNet, neighbour_mean
+from toporig_cli.model.network import TopoRigNet, control_vectors, neighbour_mean
 
 DEFAULT_CHUNK = 8
 """Controls decoded per network call."""
@@ -111,10 +111,9 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
         z = z.to(device)
         adj = inputs.adjacency.to(device)
         encoded = net.encode(z, adj)
-        eye = torch.eye(NUM_CONTROLS, device=device)
         split = SplitDecoder(net, encoded) if fast and _splittable(net) else None
         for start in range(0, k, chunk):
-            c_au = eye[ids[start:start + chunk].to(device)]
+            c_au = control_vectors(ids[start:start + chunk], device)
             d = (split(adj, c_au) if split is not None else net.decode(encoded, adj, c_au))
             d = d.float().cpu().numpy()
             out[start:start + len(d)] = inputs.to_world(d.astype(np.float64))

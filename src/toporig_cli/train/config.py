@@ -33,7 +33,16 @@ class TrainConfig:
     landmarks: bool = True
     fourier: bool = True
     resume: bool = False
+    image_pairs: Path | None = None  # stage 2: an image-pairs layout; default renders RUN/image_pairs
+    image_meshes: int = 96  # stage 2: training meshes to render image pairs for (0: all)
     extra: dict = field(default_factory=dict)
+
+    def check(self) -> None:
+        """Raise DataError for settings that cannot train (before any work starts)."""
+        from toporig_cli.errors import DataError
+
+        if self.stage == 2 and not self.init and not self.resume:
+            raise DataError("stage 2 starts from a stage-1 checkpoint: pass --init CKPT")
 
     @property
     def learning_rate(self) -> float:

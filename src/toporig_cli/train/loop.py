@@ -1,4 +1,6 @@
-"""Stage-1 training (App. B): mesh supervision from both streams, AdamW, clip 1, cosine LR.
+"""Training (App. B): stage 1 is mesh supervision from both streams; stage 2 (``stage2``)
+starts from a stage-1 checkpoint and adds image supervision and refinement streams. AdamW,
+clip 1, cosine LR; checkpoints are selected by mesh-only validation MAE in both stages.
 
 Runs single-process or under ``torchrun`` (DDP; gloo on CPU, NCCL on CUDA) with nothing more
 for the user to do. Checkpoints (safetensors, no pickle) every few minutes; ``resume`` picks up
@@ -19,17 +21,18 @@ import torch
 import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 
-from toporig_cli.controls import NUM_CONTROLS
+from toporig_cli.controls import BLINKS, ICT_NAMES
 from toporig_cli.core.files import atomic_path, atomic_write_text
 from toporig_cli.data.dataset import DataDir
 from toporig_cli.errors import DataError
 from toporig_cli.eval.metrics import PairError, pair_error, summarize
 from toporig_cli.features.landmark_features import drop_landmarks
 from toporig_cli.model.checkpoint import load_weights, save_weights
-from toporig_cli.model.network import NetworkConfig, TopoRigNet
+from toporig_cli.model.network import NetworkConfig, TopoRigNet, control_vectors
 from toporig_cli.train.config import TrainConfig
 from toporig_cli.train.losses import mesh_loss
 from toporig_cli.train.samples import TrainingMesh, training_mesh
+from toporig_cli.train.stage2 import image_supervision, stage2_step_loss
 
 
 def load_split(cfg: TrainConfig, data: DataDir, split: str,
@@ -46,10 +49,6 @@ def load_split(cfg: TrainConfig, data: DataDir, split: str,
     return [training_mesh(data.load(r), data.controls, cfg.landmarks) for r in records]
 
 
-def one_hot(controls: np.ndarray, device: str) -> torch.Tensor:
-    return torch.eye(NUM_CONTROLS, device=device)[torch.from_numpy(controls).to(device)]
-
-
 def mesh_step_loss(net: torch.nn.Module, mesh: TrainingMesh, rows: np.ndarray,
                    rng: np.random.Generator, cfg: TrainConfig) -> tuple[torch.Tensor, dict]:
     """L_mesh of one mesh for the target rows ``rows``, with landmark dropout."""
@@ -57,7 +56,7 @@ def mesh_step_loss(net: torch.nn.Module, mesh: TrainingMesh, rows: np.ndarray,
     lmk = drop_landmarks(lmk, rng) if lmk is not None else None
     z = mesh.features(lmk, cfg.fourier).to(cfg.device)
     adj = mesh.inputs.adjacency.to(cfg.device)
-    pred = net(z, adj, one_hot(mesh.controls[rows], cfg.device))
+    pred = net(z, adj, control_vectors(mesh.controls[rows], cfg.device))
     target = torch.from_numpy(mesh.targets[rows].astype(np.float32)).to(cfg.device)
     neutral = torch.from_numpy(mesh.inputs.normalized.astype(np.float32)).to(cfg.device)
     loss = mesh_loss(pred, target, neutral, torch.from_numpy(mesh.inputs.edges).to(cfg.device),
@@ -73,15 +72,31 @@ def predict_rows(net: TopoRigNet, mesh: TrainingMesh, rows: np.ndarray, cfg: Tra
     adj = mesh.inputs.adjacency.to(cfg.device)
     encoded = net.encode(z, adj)
     chunk = max(1, cfg.vertex_budget // mesh.num_vertices)
-    out = [net.decode(encoded, adj, one_hot(mesh.controls[rows[i:i + chunk]], cfg.device)).cpu().numpy()
+    out = [net.decode(encoded, adj, control_vectors(mesh.controls[rows[i:i + chunk]], cfg.device)).cpu().numpy()
            for i in range(0, len(rows), chunk)]
     return np.concatenate(out)
 
 
+def blink_closure(mesh: TrainingMesh, row: int, delta: np.ndarray) -> float | None:
+    """Fraction of the 3D lid gap a blink displacement (V, 3) closes, mean over the blinking
+    eye's 5 lid pairs (1 = fully closed); None without its lid vertices."""
+    pairs = mesh.lid_vertices[:5] if ICT_NAMES[mesh.controls[row]].endswith("_R") else \
+        mesh.lid_vertices[5:]
+    if (pairs < 0).any():
+        return None
+    x = mesh.inputs.normalized
+    g0 = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
+    moved = x + delta
+    g1 = np.linalg.norm(moved[pairs[:, 0]] - moved[pairs[:, 1]], axis=1)
+    return float(np.mean(1.0 - g1 / np.maximum(g0, 1e-9)))
+
+
 def validate(net: TopoRigNet, meshes: list[TrainingMesh], cfg: TrainConfig) -> dict:
-    """MAE / Q95 in mm (240 mm heads, > 0.01 mm mask) per stream, with zero displacement beside."""
+    """MAE / Q95 in mm (240 mm heads, > 0.01 mm mask) per stream, with zero displacement
+    beside, and the mean blink closure of model and reference ("blink_closure")."""
     net.eval()
     by_stream: dict[str, dict[str, list[PairError]]] = {}
+    closure: dict[str, list[float]] = {"model": [], "reference": []}
     for mesh in meshes:
         rows = np.flatnonzero(mesh.supervised)
         pred = predict_rows(net, mesh, rows, cfg)
@@ -90,11 +105,18 @@ def validate(net: TopoRigNet, meshes: list[TrainingMesh], cfg: TrainConfig) -> d
             ref = mesh.targets[r].astype(np.float64)
             acc["model"].append(pair_error(p, ref, mesh.mm))
             acc["zero"].append(pair_error(np.zeros_like(ref), ref, mesh.mm))
+            if ICT_NAMES[mesh.controls[r]] in BLINKS:
+                c_model, c_ref = blink_closure(mesh, r, p), blink_closure(mesh, r, ref)
+                if c_model is not None:
+                    closure["model"].append(c_model)
+                    closure["reference"].append(c_ref)
     net.train()
-    out = {s: {"model": summarize(v["model"]), "zero": summarize(v["zero"])} for s, v in by_stream.items()}
-    allm = [e for v in by_stream.values() for e in v["model"]]
-    out["all"] = {"model": summarize(allm),
+    out = {s: {"model": summarize(v["model"]), "zero": summarize(v["zero"])}
+           for s, v in by_stream.items()}
+    out["all"] = {"model": summarize([e for v in by_stream.values() for e in v["model"]]),
                   "zero": summarize([e for v in by_stream.values() for e in v["zero"]])}
+    if closure["model"]:
+        out["blink_closure"] = {k: float(np.mean(v)) for k, v in closure.items()}
     return out
 
 
@@ -140,8 +162,10 @@ def _load_state(out: Path, net: TopoRigNet, opt: torch.optim.Optimizer) -> dict:
     return json.loads((out / "state.json").read_text())
 
 
-def train(cfg: TrainConfig, on_progress=None) -> dict:
-    """Train and return the final summary. ``on_progress(done, total, info)`` drives a bar."""
+def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
+    """Train and return the final summary. ``on_progress(done, total, info)`` drives a bar;
+    ``on_images(done, total)`` the rendering of stage-2 image pairs."""
+    cfg.check()
     rank, world = _dist_info()
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
@@ -160,10 +184,13 @@ def train(cfg: TrainConfig, on_progress=None) -> dict:
 
     net_cfg = NetworkConfig(width=cfg.width, global_width=cfg.width, cond_width=cfg.width,
                             dropout=cfg.dropout)
-    net = TopoRigNet(net_cfg).to(cfg.device)
     if cfg.init:
         init_net, _ = load_weights(cfg.init, cfg.device)
+        net_cfg = init_net.cfg  # the checkpoint's widths win over --width
+    net = TopoRigNet(net_cfg).to(cfg.device)
+    if cfg.init:
         net.load_state_dict(init_net.state_dict())
+    images = image_supervision(cfg, data, train_set, on_images) if cfg.stage == 2 else {}
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.learning_rate, weight_decay=0.0)
 
@@ -192,7 +219,11 @@ def train(cfg: TrainConfig, on_progress=None) -> dict:
         mesh = train_set[pick]
         supervised = np.flatnonzero(mesh.supervised)
         rows = rng.choice(supervised, size=min(len(supervised), queries[pick]), replace=False)
-        loss, items = mesh_step_loss(model, mesh, rows, rng, cfg)
+        if cfg.stage == 2:
+            loss, items = stage2_step_loss(model, mesh, images.get(mesh.name), rng, cfg,
+                                           queries[pick])
+        else:
+            loss, items = mesh_step_loss(model, mesh, rows, rng, cfg)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         gnorm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.clip))

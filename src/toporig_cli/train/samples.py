@@ -10,6 +10,7 @@ from toporig_cli.controls import ICT_NAMES
 from toporig_cli.data.dataset import Sample
 from toporig_cli.features.landmark_features import FOURIER_BANDS, vertex_features
 from toporig_cli.features.geometry import vertex_normals
+from toporig_cli.landmarks.schema import LID_PAIRS
 from toporig_cli.model.inputs import MeshInputs, mesh_inputs
 
 
@@ -23,6 +24,8 @@ class TrainingMesh:
         controls: (K,) int64 ICT control index (AU) of each target row.
         supervised: (K,) bool, False for controls dropped from this sample's stream.
         faces: (F, 3) int64; landmark_vertices: (L',) int64 nearest vertex of each found landmark.
+        lid_vertices: (10, 2) int64 nearest non-eyeball vertex of each (upper, lower) eyelid
+        landmark pair (right eye's 5, then the left's), -1 where a landmark is missing.
         stream: "ict" or "transfer"; identity: identity id; mm: mm per normalized unit.
     """
 
@@ -32,6 +35,7 @@ class TrainingMesh:
     supervised: np.ndarray
     faces: np.ndarray
     landmark_vertices: np.ndarray
+    lid_vertices: np.ndarray
     stream: str
     identity: int
     mm: float
@@ -50,6 +54,20 @@ class TrainingMesh:
         return torch.from_numpy(z)
 
 
+def lid_vertices(sample: Sample) -> np.ndarray:
+    """(10, 2) nearest skin (non-eyeball) vertex of each paired eyelid landmark, -1 if missing."""
+    from scipy.spatial import cKDTree
+
+    ids = np.array([pair for side in ("right", "left") for pair in LID_PAIRS[side]])
+    skin = np.flatnonzero(~sample.eye_mask)
+    points = sample.landmarks[ids.reshape(-1)]
+    ok = np.isfinite(points).all(axis=1)
+    out = np.full(len(points), -1, np.int64)
+    if ok.any() and len(skin):
+        out[ok] = skin[cKDTree(sample.vertices[skin]).query(points[ok])[1]]
+    return out.reshape(-1, 2)
+
+
 def training_mesh(sample: Sample, control_names: tuple[str, ...],
                   use_landmarks: bool = True) -> TrainingMesh:
     """Normalize one built sample exactly as inference normalizes a head."""
@@ -60,7 +78,7 @@ def training_mesh(sample: Sample, control_names: tuple[str, ...],
     targets = inputs.to_normalized(sample.deltas.astype(np.float32)).astype(np.float16)
     found = sample.landmark_face >= 0
     lvert = faces[sample.landmark_face[found], np.argmax(sample.landmark_bary[found], axis=1)]
-    return TrainingMesh(
+    return TrainingMesh(lid_vertices=lid_vertices(sample),
         inputs=inputs, targets=targets,
         controls=np.array([ICT_NAMES.index(n) for n in control_names], np.int64),
         supervised=sample.control_mask, faces=faces,

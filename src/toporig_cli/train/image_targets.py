@@ -1,0 +1,193 @@
+"""Stage-2 image supervision of one training mesh, from an image-pairs folder
+(``data.image_pairs``): MediaPipe eyelid landmarks on the neutral and expressed images, dense
+optical flow between them (OpenCV's DIS, our classical stand-in for WAFT), and the
+neutral render's per-pixel face id and barycentrics that turn predicted vertex motion into
+predicted flow. Blinks get the synthetic full-closure target instead of an image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from toporig_cli.controls import BLINKS, BY_NAME, EYE_IMAGE_SUPERVISED, LEARNED
+from toporig_cli.data.dataset import Sample
+from toporig_cli.data.image_pairs import CAMERA_FILE, NEUTRAL_FILE, read_camera, read_image
+from toporig_cli.features.geometry import k_ring
+from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING, shared_detector
+from toporig_cli.landmarks.lift import lift_pixels
+from toporig_cli.landmarks.render import RayTarget, render
+from toporig_cli.train.image_losses import (CORNER_ROWS, EYELID_SET, FLOW_SIZE,
+                                            LAMBDA_EYELID_BLINK, LAMBDA_EYELID_IMAGE, PAIR_ROWS,
+                                            blink_targets, project)
+from toporig_cli.train.samples import TrainingMesh
+
+REGION_HOPS = 8
+CHEEK_HOPS = 12
+DEPTH_HOPS = 8
+COINCIDENT_TOL = 1e-6
+RINGS = {"right": RIGHT_EYE_RING, "left": LEFT_EYE_RING}
+
+
+@dataclass
+class EyeTarget:
+    """One control's image target: motion (20, 2) and gap reduction (10,) in eye widths; flow
+    (N, 2) in pixels of the 128 grid at the pixels ``pixels`` (indices into the mesh's pixel anchors);
+    the supervised region's complement ``outside`` and the depth region ``depth`` (V,) bool."""
+
+    row: int
+    blink: bool
+    motion: np.ndarray
+    gap: np.ndarray
+    pixels: np.ndarray
+    flow: np.ndarray
+    outside: np.ndarray
+    depth: np.ndarray
+
+    @property
+    def weight(self) -> float:
+        return LAMBDA_EYELID_BLINK if self.blink else LAMBDA_EYELID_IMAGE
+
+
+@dataclass
+class MeshImages:
+    """Projection data of one training mesh plus its per-control targets.
+
+    Attributes:
+        to_camera: (3, 3) normalized canonical displacement -> camera-space displacement.
+        eyelid_cam: (24, 3) neutral camera-space eyelid points; eyelid_face/bary (24,)/(24, 3).
+        pixel_cam, pixel_face, pixel_bary: the same for the 128 x 128 neutral render's hits.
+        vertex_depth: (V,) neutral camera-space depth of every vertex.
+        focal: focal length in image widths; aspect: height / width; eye_width: neutral
+        projected eye width (image widths).
+        group, groups: coincident-vertex ids for synchronization.
+    """
+
+    to_camera: np.ndarray
+    eyelid_cam: np.ndarray
+    eyelid_face: np.ndarray
+    eyelid_bary: np.ndarray
+    pixel_cam: np.ndarray
+    pixel_face: np.ndarray
+    pixel_bary: np.ndarray
+    vertex_depth: np.ndarray
+    focal: float
+    aspect: float
+    eye_width: float
+    group: np.ndarray
+    groups: int
+    targets: list[EyeTarget]
+
+
+def eye_width(points: np.ndarray) -> float:
+    """Mean corner-to-corner width of the two eyes in (478|24, 2) points (eyelid-set rows)."""
+    c = points[20:24]
+    return float(0.5 * (np.linalg.norm(c[0] - c[1]) + np.linalg.norm(c[2] - c[3])))
+
+
+def image_motion(q0: np.ndarray, q1: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Target (motion (20, 2), gap reduction (10,)) from eyelid-set points of two images."""
+    m = q1 - q0
+    corner = 0.5 * (m[CORNER_ROWS[:, 0]] + m[CORNER_ROWS[:, 1]])
+    motion = (m[:20] - corner) / width
+    gap0 = np.linalg.norm(q0[PAIR_ROWS[:, 0]] - q0[PAIR_ROWS[:, 1]], axis=1)
+    gap1 = np.linalg.norm(q1[PAIR_ROWS[:, 0]] - q1[PAIR_ROWS[:, 1]], axis=1)
+    return motion, (gap0 - gap1) / width
+
+
+def dense_flow(a: np.ndarray, b: np.ndarray, size: int = FLOW_SIZE) -> np.ndarray:
+    """Optical flow a -> b (RGB images of equal size) pooled to (size, size, 2), in pixels of
+    the pooled grid."""
+    import cv2
+
+    ga, gb = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (a, b))
+    flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(ga, gb, None)
+    h, w = flow.shape[:2]
+    f = h // size
+    return flow[: f * size, : f * size].reshape(size, f, size, f, 2).mean((1, 3)) * (size / w)
+
+
+def coincident_groups(vertices: np.ndarray, tol: float = COINCIDENT_TOL) -> tuple[np.ndarray, int]:
+    """(V,) group id of each vertex (equal ids: same position within ``tol``), and the count."""
+    keys = np.round(np.asarray(vertices, np.float64) / tol).astype(np.int64)
+    _, group = np.unique(keys, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    return group.astype(np.int64), int(group.max()) + 1
+
+
+def control_regions(mesh: TrainingMesh, sample: Sample, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(outside the supervised region, depth region) vertex masks for one eye-region control."""
+    side = BY_NAME[name].side
+    lf, lb = sample.landmark_face[RINGS[side]], sample.landmark_bary[RINGS[side]]
+    ok = lf >= 0
+    seeds = mesh.faces[lf[ok], np.argmax(lb[ok], axis=1)]
+    v = mesh.num_vertices
+    hops = CHEEK_HOPS if name.startswith("cheek") else REGION_HOPS
+    return ~k_ring(mesh.faces, v, seeds, hops), k_ring(mesh.faces, v, seeds, DEPTH_HOPS)
+
+
+def _anchor_points(world: np.ndarray, faces: np.ndarray, face: np.ndarray,
+                   bary: np.ndarray) -> np.ndarray:
+    return np.einsum("nk,nkc->nc", bary, world[faces[face]])
+
+
+def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages | None:
+    """The image supervision of one mesh from its pair folder, or None when the neutral image
+    has no detectable face or an eyelid landmark does not land on the mesh."""
+    camera = read_camera(folder / CAMERA_FILE)
+    world = sample.vertices.astype(np.float64)
+    det = shared_detector()
+    neutral_rgb = read_image(folder / NEUTRAL_FILE)
+    q0_all = det.detect(neutral_rgb)
+    if q0_all is None:
+        return None
+    target = RayTarget(world, mesh.faces)
+    # the eyelid anchors are lifted from this image, so mesh and image agree at rest
+    lift = lift_pixels(target, camera, q0_all[EYELID_SET, :2])
+    if not lift.valid.all():
+        return None
+    lmk_face, lmk_bary = lift.face, lift.bary
+    q0 = q0_all[EYELID_SET, :2] / neutral_rgb.shape[1]
+    small = render(None, None, camera.resized(FLOW_SIZE, FLOW_SIZE), target=target)
+    pixel_face, pixel_bary = small.hit_face, small.hit_bary
+    pixel_world = _anchor_points(world, mesh.faces, pixel_face, pixel_bary)
+    eyelid_world = _anchor_points(world, mesh.faces, lmk_face, lmk_bary)
+    eyelid_cam, pixel_cam = camera.to_camera(eyelid_world), camera.to_camera(pixel_world)
+    p0 = project(torch.from_numpy(eyelid_cam), camera.focal / camera.width,
+                 camera.height / camera.width).numpy()
+    w_mesh = eye_width(p0)
+    targets: list[EyeTarget] = []
+    for name in EYE_IMAGE_SUPERVISED:
+        path = folder / f"{name}.png"
+        if name not in BLINKS and not path.exists():
+            continue
+        outside, depth = control_regions(mesh, sample, name)
+        pixels, flow = np.zeros(0, np.int64), np.zeros((0, 2))
+        if name in BLINKS:
+            side = slice(0, 5) if BY_NAME[name].side == "right" else slice(5, 10)
+            m, g = blink_targets(torch.from_numpy(p0), torch.from_numpy(PAIR_ROWS[side]),
+                                 torch.tensor(w_mesh))
+            motion, gap = m.numpy()[:20], np.zeros(10)
+            gap[side] = g.numpy()
+        else:
+            rgb = read_image(path)
+            q1_all = det.detect(rgb) if rgb.shape == neutral_rgb.shape else None
+            if q1_all is None:
+                continue
+            motion, gap = image_motion(q0, q1_all[EYELID_SET, :2] / rgb.shape[1], eye_width(q0))
+            inside = ~outside[mesh.faces[pixel_face]].all(axis=1)
+            pixels = np.flatnonzero(inside)
+            flow = dense_flow(neutral_rgb, rgb).reshape(-1, 2)[small.hit[pixels]]
+        targets.append(EyeTarget(row=LEARNED.index(name), blink=name in BLINKS, motion=motion,
+                                 gap=gap, pixels=pixels, flow=flow, outside=outside,
+                                 depth=depth))
+    group, groups = coincident_groups(mesh.inputs.normalized)
+    to_camera = (mesh.inputs.scale * mesh.inputs.frame) @ camera.rotation.T
+    return MeshImages(to_camera=to_camera, eyelid_cam=eyelid_cam, eyelid_face=lmk_face,
+                      eyelid_bary=lmk_bary, pixel_cam=pixel_cam, pixel_face=pixel_face,
+                      pixel_bary=pixel_bary, vertex_depth=camera.to_camera(world)[:, 2],
+                      focal=camera.focal / camera.width, aspect=camera.height / camera.width,
+                      eye_width=w_mesh, group=group, groups=groups, targets=targets)
