@@ -2,7 +2,7 @@
 flags, score each on the test split with the §4.1 protocol (`toporig eval`'s library), and
 write the table.
 
-Variants (the paper's Table 2 rows; "stage 1 vs stage 2" is left out: only stage 1 exists):
+Variants (the paper's Table 2 rows):
 
     full            both streams, landmarks, Fourier features, all training identities
     no_landmarks    --no-landmarks          (landmark features zeroed in training and eval)
@@ -10,6 +10,7 @@ Variants (the paper's Table 2 rows; "stage 1 vs stage 2" is left out: only stage
     ict_only        --streams ict
     transfer_only   --streams transfer
     data_25/50/75   --data-fraction 0.25 / 0.5 / 0.75
+    stage2          --stage 2 --init <full's weights> (stage 1 + stage 2, same minutes again)
 
 Every variant gets the same width, time budget (--minutes) and seed, so the table compares them
 at equal (small) compute; it is not the paper's scale. Usage::
@@ -40,7 +41,9 @@ VARIANTS: dict[str, list[str]] = {
     "data_25": ["--data-fraction", "0.25"],
     "data_50": ["--data-fraction", "0.5"],
     "data_75": ["--data-fraction", "0.75"],
+    "stage2": ["--stage", "2", "--init", "{full}", "--image-meshes", "48"],
 }
+"""Flags per variant; ``{full}`` is the trained ``full`` variant's weights."""
 
 
 def train_variant(name: str, data: Path, out: Path, args: argparse.Namespace) -> Path:
@@ -52,7 +55,12 @@ def train_variant(name: str, data: Path, out: Path, args: argparse.Namespace) ->
     cmd = ["toporig", "train", "--data", str(data), "--out", str(run), "--width",
            str(args.width), "--max-minutes", str(args.minutes), "--epochs", str(args.epochs),
            "--seed", str(args.seed), "--val-meshes", str(args.val_meshes),
-           "--vertex-budget", str(args.vertex_budget)] + VARIANTS[name]
+           "--vertex-budget", str(args.vertex_budget)]
+    if "{full}" in VARIANTS[name]:
+        full = train_variant("full", data, out, args)
+        cmd += [str(full) if a == "{full}" else a for a in VARIANTS[name]]
+    else:
+        cmd += VARIANTS[name]
     if args.threads:
         cmd += ["--threads", str(args.threads)]
     t0 = time.time()
@@ -77,6 +85,11 @@ def score(weights: Path, data, split: str, limit: int | None) -> dict:
             "train": json.loads(weights.with_suffix(".json").read_text()).get("val", {})}
 
 
+def blink(val: dict) -> str:
+    c = val.get("blink_closure")
+    return "-" if not c else f"{c['model']:.2f} / {c['reference']:.2f}"
+
+
 def table(rows: dict[str, dict], settings: dict) -> str:
     def f(x):
         return "-" if x is None or x != x else f"{x:.3f}"
@@ -86,10 +99,12 @@ def table(rows: dict[str, dict], settings: dict) -> str:
              f"variant (max {settings['epochs']} epochs), seed {settings['seed']}, on "
              f"`{settings['data']}`; scored on split `{settings['split']}`, identities "
              f"{settings['identities']}. Errors in mm at 240 mm head height (extent along up), "
-             "mask > 0.01 mm; '/0' = fraction of zero displacement's; '>1' = mask > 1 mm. "
-             "Stage 1 vs stage 2: not run (only stage 1 exists).", "",
+             "mask > 0.01 mm; '/0' = fraction of zero displacement's; '>1' = mask > 1 mm; "
+             "'blink' = fraction of the 3D lid gap the blinks close on the validation meshes "
+             "(model / reference).", "",
              "| variant | ICT MAE | ICT Q95 | transfer MAE | transfer Q95 | all MAE/0 | "
-             "all Q95/0 | all MAE >1 | all MAE/0 >1 |", "|---|---|---|---|---|---|---|---|---|"]
+             "all Q95/0 | all MAE >1 | all MAE/0 >1 | blink |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         t = r["toporig"]
         a, b = t["all"]["mask_0.01mm"], t["all"]["mask_1mm"]
@@ -97,14 +112,15 @@ def table(rows: dict[str, dict], settings: dict) -> str:
                      f"{f(t['ict']['mask_0.01mm']['q95_mm'])} | "
                      f"{f(t['transfer']['mask_0.01mm']['mae_mm'])} | "
                      f"{f(t['transfer']['mask_0.01mm']['q95_mm'])} | {f(a['mae_frac'])} | "
-                     f"{f(a['q95_frac'])} | {f(b['mae_mm'])} | {f(b['mae_frac'])} |")
+                     f"{f(a['q95_frac'])} | {f(b['mae_mm'])} | {f(b['mae_frac'])} | "
+                     f"{blink(r['train'])} |")
     z = next(iter(rows.values()))["zero"] if rows else None
     if z:
         lines.append(f"| zero displacement | {f(z['ict']['mask_0.01mm']['mae_mm'])} | "
                      f"{f(z['ict']['mask_0.01mm']['q95_mm'])} | "
                      f"{f(z['transfer']['mask_0.01mm']['mae_mm'])} | "
                      f"{f(z['transfer']['mask_0.01mm']['q95_mm'])} | 1.000 | 1.000 | "
-                     f"{f(z['all']['mask_1mm']['mae_mm'])} | 1.000 |")
+                     f"{f(z['all']['mask_1mm']['mae_mm'])} | 1.000 | 0 |")
     return "\n".join(lines) + "\n"
 
 

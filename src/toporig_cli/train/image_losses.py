@@ -80,7 +80,7 @@ def eyelid_gap_loss(p0: torch.Tensor, p1: torch.Tensor, pairs: torch.Tensor,
 
 def depth_anchor_loss(dz: torch.Tensor, eye_width: float) -> torch.Tensor:
     """L_depth (B,): Smooth-L1 (beta 0.01) of depth motion (B, R) in image widths, toward 0."""
-    return _smooth_l1(dz / eye_width, torch.zeros(()), BETA_DEPTH)
+    return _smooth_l1(dz / eye_width, dz.new_zeros(()), BETA_DEPTH)
 
 
 def flow_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = FLOW_EPS) -> torch.Tensor:

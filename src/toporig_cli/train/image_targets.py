@@ -15,6 +15,7 @@ import torch
 
 from toporig_cli.controls import BLINKS, BY_NAME, EYE_IMAGE_SUPERVISED, LEARNED
 from toporig_cli.data.dataset import Sample
+from toporig_cli.errors import DataError
 from toporig_cli.data.image_pairs import CAMERA_FILE, NEUTRAL_FILE, read_camera, read_image
 from toporig_cli.features.geometry import k_ring
 from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING, shared_detector
@@ -83,7 +84,7 @@ class MeshImages:
 
 
 def eye_width(points: np.ndarray) -> float:
-    """Mean corner-to-corner width of the two eyes in (478|24, 2) points (eyelid-set rows)."""
+    """Mean corner-to-corner width of the two eyes in eyelid-set points (24, 2)."""
     c = points[20:24]
     return float(0.5 * (np.linalg.norm(c[0] - c[1]) + np.linalg.norm(c[2] - c[3])))
 
@@ -118,12 +119,13 @@ def coincident_groups(vertices: np.ndarray, tol: float = COINCIDENT_TOL) -> tupl
     return group.astype(np.int64), int(group.max()) + 1
 
 
-def control_regions(mesh: TrainingMesh, sample: Sample, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(outside the supervised region, depth region) vertex masks for one eye-region control."""
-    side = BY_NAME[name].side
-    lf, lb = sample.landmark_face[RINGS[side]], sample.landmark_bary[RINGS[side]]
-    ok = lf >= 0
-    seeds = mesh.faces[lf[ok], np.argmax(lb[ok], axis=1)]
+def control_regions(mesh: TrainingMesh, ring_vertices: dict[str, np.ndarray], name: str
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(outside the supervised region, depth region) vertex masks for one eye-region control,
+    grown from its eye's ring landmarks; None without any."""
+    seeds = ring_vertices[BY_NAME[name].side]
+    if not len(seeds):
+        return None
     v = mesh.num_vertices
     hops = CHEEK_HOPS if name.startswith("cheek") else REGION_HOPS
     return ~k_ring(mesh.faces, v, seeds, hops), k_ring(mesh.faces, v, seeds, DEPTH_HOPS)
@@ -132,6 +134,15 @@ def control_regions(mesh: TrainingMesh, sample: Sample, name: str) -> tuple[np.n
 def _anchor_points(world: np.ndarray, faces: np.ndarray, face: np.ndarray,
                    bary: np.ndarray) -> np.ndarray:
     return np.einsum("nk,nkc->nc", bary, world[faces[face]])
+
+
+def lift_to_skin(world: np.ndarray, faces: np.ndarray, eye_mask: np.ndarray, camera,
+                 pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lift image points (N, 2) onto the mesh's skin (faces touching no eyeball vertex), where
+    the lid landmarks belong: (face (N,) into ``faces``, -1 on a miss; bary (N, 3))."""
+    skin = np.flatnonzero(~eye_mask[faces].any(axis=1))
+    lift = lift_pixels(RayTarget(world, faces[skin]), camera, pixels)
+    return np.where(lift.valid, skin[np.maximum(lift.face, 0)], -1), lift.bary
 
 
 def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages | None:
@@ -144,13 +155,24 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
     q0_all = det.detect(neutral_rgb)
     if q0_all is None:
         return None
-    target = RayTarget(world, mesh.faces)
-    # the eyelid anchors are lifted from this image, so mesh and image agree at rest
-    lift = lift_pixels(target, camera, q0_all[EYELID_SET, :2])
-    if not lift.valid.all():
+    if neutral_rgb.shape[:2] != (camera.height, camera.width):
+        raise DataError(f"{folder / NEUTRAL_FILE}: {neutral_rgb.shape[1]}x{neutral_rgb.shape[0]}"
+                        f" pixels, but camera.json says {camera.width}x{camera.height}")
+    # anchors are lifted from this image, so mesh and image agree at rest
+    ring_ids = np.concatenate([RINGS[s] for s in ("right", "left")])
+    ids = np.concatenate([EYELID_SET, ring_ids])
+    face, bary = lift_to_skin(world, mesh.faces, sample.eye_mask, camera, q0_all[ids, :2])
+    lmk_face, lmk_bary = face[: len(EYELID_SET)], bary[: len(EYELID_SET)]
+    if (lmk_face < 0).any():
         return None
-    lmk_face, lmk_bary = lift.face, lift.bary
+    ring_face, ring_bary = face[len(EYELID_SET):], bary[len(EYELID_SET):]
+    ring_vertices = {}
+    for s, part in (("right", slice(0, len(RINGS["right"]))),
+                    ("left", slice(len(RINGS["right"]), None))):
+        f, b = ring_face[part], ring_bary[part]
+        ring_vertices[s] = mesh.faces[f[f >= 0], np.argmax(b[f >= 0], axis=1)]
     q0 = q0_all[EYELID_SET, :2] / neutral_rgb.shape[1]
+    target = RayTarget(world, mesh.faces)
     small = render(None, None, camera.resized(FLOW_SIZE, FLOW_SIZE), target=target)
     pixel_face, pixel_bary = small.hit_face, small.hit_bary
     pixel_world = _anchor_points(world, mesh.faces, pixel_face, pixel_bary)
@@ -164,7 +186,10 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
         path = folder / f"{name}.png"
         if name not in BLINKS and not path.exists():
             continue
-        outside, depth = control_regions(mesh, sample, name)
+        regions = control_regions(mesh, ring_vertices, name)
+        if regions is None:
+            continue
+        outside, depth = regions
         pixels, flow = np.zeros(0, np.int64), np.zeros((0, 2))
         if name in BLINKS:
             side = slice(0, 5) if BY_NAME[name].side == "right" else slice(5, 10)
@@ -174,7 +199,10 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
             gap[side] = g.numpy()
         else:
             rgb = read_image(path)
-            q1_all = det.detect(rgb) if rgb.shape == neutral_rgb.shape else None
+            if rgb.shape != neutral_rgb.shape:
+                raise DataError(f"{path}: {rgb.shape[1]}x{rgb.shape[0]} pixels, but "
+                                f"{NEUTRAL_FILE} is {neutral_rgb.shape[1]}x{neutral_rgb.shape[0]}")
+            q1_all = det.detect(rgb)
             if q1_all is None:
                 continue
             motion, gap = image_motion(q0, q1_all[EYELID_SET, :2] / rgb.shape[1], eye_width(q0))

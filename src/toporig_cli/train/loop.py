@@ -62,7 +62,7 @@ def mesh_step_loss(net: torch.nn.Module, mesh: TrainingMesh, rows: np.ndarray,
     loss = mesh_loss(pred, target, neutral, torch.from_numpy(mesh.inputs.edges).to(cfg.device),
                      torch.from_numpy(mesh.faces).to(cfg.device),
                      torch.from_numpy(mesh.landmark_vertices).to(cfg.device))
-    return loss.total, loss.items()
+    return loss.total, {**loss.items(), "B": len(rows)}
 
 
 @torch.no_grad()
@@ -88,7 +88,8 @@ def blink_closure(mesh: TrainingMesh, row: int, delta: np.ndarray) -> float | No
     g0 = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
     moved = x + delta
     g1 = np.linalg.norm(moved[pairs[:, 0]] - moved[pairs[:, 1]], axis=1)
-    return float(np.mean(1.0 - g1 / np.maximum(g0, 1e-9)))
+    open_ = g0 > 1e-4  # a pair snapped to one vertex has no gap to close
+    return float(np.mean(1.0 - g1[open_] / g0[open_])) if open_.any() else None
 
 
 def validate(net: TopoRigNet, meshes: list[TrainingMesh], cfg: TrainConfig) -> dict:
@@ -190,7 +191,8 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
     net = TopoRigNet(net_cfg).to(cfg.device)
     if cfg.init:
         net.load_state_dict(init_net.state_dict())
-    images = image_supervision(cfg, data, train_set, on_images) if cfg.stage == 2 else {}
+    images = (image_supervision(cfg, data, train_set, on_images if rank == 0 else None, rank,
+                                world) if cfg.stage == 2 else {})
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.learning_rate, weight_decay=0.0)
 
@@ -205,6 +207,13 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
             "controls": manifest["controls"], "data": {"manifest_hash": manifest.get("hashes"),
                                                         "settings": manifest.get("settings")}}
     log = open(out / "log.jsonl", "a", buffering=1) if rank == 0 else None  # line-buffered
+    if log and cfg.init and state["step"] == 0 and val_set:
+        # the starting point is a candidate too: stage 2 keeps it unless it does better
+        metrics = validate(net, val_set, cfg)
+        log.write(json.dumps({"step": 0, "epoch": 0.0, "val": metrics}) + "\n")
+        state["best_val_mae"] = metrics["all"]["model"]["mae_mm"]
+        save_weights(out / "best.safetensors", net, {**meta, "val": metrics, "step": 0,
+                                                     "epoch": 0.0, "train_seconds": 0.0})
     start, last_ckpt = time.time() - state["elapsed_s"], time.time()
     net.train()
     while state["step"] < total:
@@ -232,7 +241,7 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
         state["elapsed_s"] = time.time() - start
         if log:
             log.write(json.dumps({"step": step + 1, "lr": opt.param_groups[0]["lr"], "grad": gnorm,
-                                  "V": mesh.num_vertices, "B": len(rows), **items}) + "\n")
+                                  "V": mesh.num_vertices, **items}) + "\n")
         if on_progress:
             on_progress(step + 1, total, f"loss {items['total']:.4f} vtx {items['vtx']:.4f}")
         epoch_end = (step + 1) % steps_per_epoch == 0

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 
 from toporig_cli.controls import LEARNED, REFINEMENT
 from toporig_cli.data.dataset import DataDir
@@ -33,7 +34,7 @@ REFINEMENT_ROWS = np.array([LEARNED.index(n) for n in REFINEMENT])
 
 
 def image_supervision(cfg: TrainConfig, data: DataDir, train_set: list[TrainingMesh],
-                      on_progress=None) -> dict[str, MeshImages]:
+                      on_progress=None, rank: int = 0, world: int = 1) -> dict[str, MeshImages]:
     """Sample id -> image supervision, from ``cfg.image_pairs`` or, when that is not given,
     pairs rendered into ``RUN/image_pairs`` for up to ``cfg.image_meshes`` training meshes."""
     root = Path(cfg.image_pairs) if cfg.image_pairs else Path(cfg.out) / "image_pairs"
@@ -43,8 +44,11 @@ def image_supervision(cfg: TrainConfig, data: DataDir, train_set: list[TrainingM
         if cfg.image_meshes and len(records) > cfg.image_meshes:
             records = [records[i] for i in
                        np.linspace(0, len(records) - 1, cfg.image_meshes).astype(int)]
-        write_rendered_pairs(data, root, records, reference=coarsened_source(data),
-                             on_progress=on_progress)
+        if rank == 0:  # one renderer; the other ranks wait and read
+            write_rendered_pairs(data, root, records, reference=coarsened_source(data),
+                                 on_progress=on_progress)
+        if world > 1:
+            dist.barrier()
     folders = pair_folders(root)
     out: dict[str, MeshImages] = {}
     by_name = {m.name: m for m in train_set}
@@ -64,13 +68,14 @@ def stage2_step_loss(net: torch.nn.Module, mesh: TrainingMesh, images: MeshImage
                      ) -> tuple[torch.Tensor, dict]:
     """L_mesh (random rows) + L_mesh (refinement rows) + L_image (eye rows) of one mesh."""
     supervised = np.flatnonzero(mesh.supervised)
+    extra = max(1, queries // 4)  # refinement and image rows each; big meshes get fewer rows
     refine = np.intersect1d(REFINEMENT_ROWS, supervised)
-    refine = rng.choice(refine, size=min(REFINE_ROWS, len(refine)), replace=False)
+    refine = rng.choice(refine, size=min(REFINE_ROWS, extra, len(refine)), replace=False)
     picked = []
     if images is not None:
-        picked = [images.targets[i] for i in
-                  rng.choice(len(images.targets), size=min(IMAGE_ROWS, len(images.targets)),
-                             replace=False)]
+        n = min(IMAGE_ROWS, extra, len(images.targets))
+        picked = [images.targets[i] for i in rng.choice(len(images.targets), size=n,
+                                                        replace=False)]
     main = rng.choice(supervised, size=max(1, min(len(supervised),
                                                  queries - len(refine) - len(picked))),
                       replace=False)
@@ -98,4 +103,5 @@ def stage2_step_loss(net: torch.nn.Module, mesh: TrainingMesh, images: MeshImage
         total = total + img
         items.update(img_items)
     items["total"] = float(total.detach())
+    items["B"] = len(controls_rows)
     return total, items
