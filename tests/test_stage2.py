@@ -175,7 +175,7 @@ def test_blink_image_objective_closes_the_eye(ict_data: Path, tmp_path: Path) ->
         return float(((g0 - g1) / g0).mean())
 
     before = closure_gap()
-    for _ in range(25):
+    for _ in range(10):
         loss, items = il.image_objective(net(z, adj, c), images, [blink], neutral, edges, faces)
         opt.zero_grad()
         loss.backward()

@@ -48,22 +48,30 @@ def project(cam: torch.Tensor, focal: float, aspect: float = 1.0) -> torch.Tenso
                         focal * cam[..., 1] / cam[..., 2] + 0.5 * aspect], dim=-1)
 
 
-def _smooth_l1(x: torch.Tensor, y: torch.Tensor, beta: float) -> torch.Tensor:
-    """Smooth-L1 averaged over all but the first (query) axis."""
-    return F.smooth_l1_loss(x, y.expand_as(x), beta=beta, reduction="none").flatten(1).mean(1)
+def _smooth_l1(x: torch.Tensor, y: torch.Tensor, beta: float,
+               weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Smooth-L1 averaged over all but the first (query) axis; ``weight`` (B, K) weighs the
+    second axis (0 leaves an entry out)."""
+    loss = F.smooth_l1_loss(x, y.expand_as(x), beta=beta, reduction="none")
+    if weight is None:
+        return loss.flatten(1).mean(1)
+    per = loss.flatten(2).mean(2) if loss.dim() > 2 else loss
+    return (per * weight).sum(1) / weight.sum(1).clamp(min=1e-9)
 
 
 def eyelid_motion_loss(p0: torch.Tensor, p1: torch.Tensor, corner_rows: torch.Tensor,
-                       target: torch.Tensor, eye_width: float) -> torch.Tensor:
+                       target: torch.Tensor, eye_width: float,
+                       weight: torch.Tensor | None = None) -> torch.Tensor:
     """L_motion (B,): Smooth-L1 (beta 0.05) between the projected motion of the 20 lid points,
     minus the mean motion of their eye's corners, over the neutral eye width, and ``target``.
 
     p0: (K, 2) neutral and p1: (B, K, 2) deformed projected eyelid set; corner_rows: (20, 2)
-    rows of each lid point's two corners; target: (B, 20, 2).
+    rows of each lid point's two corners; target: (B, 20, 2); weight: optional (B, 20).
     """
     motion = p1 - p0
     corner = 0.5 * (motion[:, corner_rows[:, 0]] + motion[:, corner_rows[:, 1]])
-    return _smooth_l1((motion[:, : len(corner_rows)] - corner) / eye_width, target, BETA_EYELID)
+    return _smooth_l1((motion[:, : len(corner_rows)] - corner) / eye_width, target, BETA_EYELID,
+                      weight)
 
 
 def lid_gaps(points: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
@@ -72,10 +80,12 @@ def lid_gaps(points: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
 
 
 def eyelid_gap_loss(p0: torch.Tensor, p1: torch.Tensor, pairs: torch.Tensor,
-                    target: torch.Tensor, eye_width: float) -> torch.Tensor:
-    """L_gap (B,): Smooth-L1 between (g0 - g1) / w_mesh and the target gap reduction (B, P)."""
+                    target: torch.Tensor, eye_width: float,
+                    weight: torch.Tensor | None = None) -> torch.Tensor:
+    """L_gap (B,): Smooth-L1 between (g0 - g1) / w_mesh and the target gap reduction (B, P),
+    optionally weighted per pair (B, P)."""
     pred = (lid_gaps(p0, pairs)[None] - lid_gaps(p1, pairs)) / eye_width
-    return _smooth_l1(pred, target, BETA_EYELID)
+    return _smooth_l1(pred, target, BETA_EYELID, weight)
 
 
 def depth_anchor_loss(dz: torch.Tensor, eye_width: float) -> torch.Tensor:
@@ -156,10 +166,12 @@ def image_objective(pred: torch.Tensor, images: "MeshImages", targets: list["Eye
     p0 = project(eyelid0, images.focal, images.aspect)
     p1 = project(eyelid1, images.focal, images.aspect)
     w = images.eye_width
+    pair_w = _t([x.pair_weight for x in targets], device=dev)
     motion = eyelid_motion_loss(p0, p1, _t(CORNER_ROWS, torch.int64, device=dev),
-                                _t([x.motion for x in targets], device=dev), w)
+                                _t([x.motion for x in targets], device=dev), w,
+                                pair_w.repeat_interleave(2, dim=1))
     gap = eyelid_gap_loss(p0, p1, _t(PAIR_ROWS, torch.int64, device=dev),
-                          _t([x.gap for x in targets], device=dev), w)
+                          _t([x.gap for x in targets], device=dev), w, pair_w)
     depth, flow, anchor = [], [], []
     depth_scale = images.focal / _t(images.vertex_depth, device=dev)
     pix_face = _t(images.pixel_face, torch.int64, device=dev)

@@ -23,13 +23,16 @@ from toporig_cli.landmarks.lift import lift_pixels
 from toporig_cli.landmarks.render import RayTarget, render
 from toporig_cli.train.image_losses import (CORNER_ROWS, EYELID_SET, FLOW_SIZE,
                                             LAMBDA_EYELID_BLINK, LAMBDA_EYELID_IMAGE, PAIR_ROWS,
-                                            blink_targets, project)
+                                            blink_targets, lid_gaps, project)
 from toporig_cli.train.samples import TrainingMesh
 
 REGION_HOPS = 8
 CHEEK_HOPS = 12
 DEPTH_HOPS = 8
 COINCIDENT_TOL = 1e-6
+FRONT_RADIUS = 0.12  # eye widths: how far a lid landmark may be moved onto the lid
+FRONT_DEPTH = 0.25  # eye widths: surfaces this far behind the nearest one are behind the opening
+MIN_KNOWN_CLOSURE = 0.3  # a lid pair the known blink closes less than this missed the lids
 RINGS = {"right": RIGHT_EYE_RING, "left": LEFT_EYE_RING}
 
 
@@ -37,7 +40,8 @@ RINGS = {"right": RIGHT_EYE_RING, "left": LEFT_EYE_RING}
 class EyeTarget:
     """One control's image target: motion (20, 2) and gap reduction (10,) in eye widths; flow
     (N, 2) in pixels of the 128 grid at the pixels ``pixels`` (indices into the mesh's pixel anchors);
-    the supervised region's complement ``outside`` and the depth region ``depth`` (V,) bool."""
+    the supervised region's complement ``outside`` and the depth region ``depth`` (V,) bool;
+    ``pair_weight`` (10,): 0 leaves a lid pair (and its two points) out of the eyelid terms."""
 
     row: int
     blink: bool
@@ -47,6 +51,7 @@ class EyeTarget:
     flow: np.ndarray
     outside: np.ndarray
     depth: np.ndarray
+    pair_weight: np.ndarray
 
     @property
     def weight(self) -> float:
@@ -136,13 +141,68 @@ def _anchor_points(world: np.ndarray, faces: np.ndarray, face: np.ndarray,
     return np.einsum("nk,nkc->nc", bary, world[faces[face]])
 
 
+def snap_to_front(depth: np.ndarray, pixels: np.ndarray, radius: float,
+                  tolerance: float) -> np.ndarray:
+    """Move each image point (N, 2) to the nearest pixel centre within ``radius`` pixels whose
+    depth is within ``tolerance`` of the nearest surface there. A lid landmark sits on the lid
+    margin, but its ray can pass through the eye opening onto the socket behind; this puts it
+    back on the lid. depth: (H, W), inf where empty."""
+    h, w = depth.shape
+    r = max(1, int(np.ceil(radius)))
+    out = np.asarray(pixels, np.float64).copy()
+    for i, (u, v) in enumerate(out):  # a few dozen landmarks, not vertices
+        c0, r0 = int(np.floor(u)), int(np.floor(v))
+        rows = slice(max(0, r0 - r), min(h, r0 + r + 1))
+        cols = slice(max(0, c0 - r), min(w, c0 + r + 1))
+        window = depth[rows, cols]
+        if not np.isfinite(window).any():
+            continue
+        vv, uu = np.mgrid[rows, cols]
+        d2 = (uu + 0.5 - u) ** 2 + (vv + 0.5 - v) ** 2
+        front = (window <= window.min() + tolerance) & (d2 <= radius * radius)
+        if not front.any() or front[min(max(r0 - rows.start, 0), window.shape[0] - 1),
+                                    min(max(c0 - cols.start, 0), window.shape[1] - 1)]:
+            continue
+        k = np.argmin(np.where(front, d2, np.inf))
+        out[i] = (uu.flat[k] + 0.5, vv.flat[k] + 0.5)
+    return out
+
+
 def lift_to_skin(world: np.ndarray, faces: np.ndarray, eye_mask: np.ndarray, camera,
                  pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Lift image points (N, 2) onto the mesh's skin (faces touching no eyeball vertex), where
-    the lid landmarks belong: (face (N,) into ``faces``, -1 on a miss; bary (N, 3))."""
+    """Lift image points (N, 2) onto the lids of the mesh's skin (faces touching no eyeball
+    vertex): points whose ray falls through the eye opening are first snapped to the nearest
+    front surface (``snap_to_front``). Returns (face (N,) into ``faces``, -1 on a miss; bary
+    (N, 3))."""
     skin = np.flatnonzero(~eye_mask[faces].any(axis=1))
-    lift = lift_pixels(RayTarget(world, faces[skin]), camera, pixels)
-    return np.where(lift.valid, skin[np.maximum(lift.face, 0)], -1), lift.bary
+    target = RayTarget(world, faces[skin])
+    depth = render(None, None, camera, target=target).depth
+    corners = np.asarray(pixels, np.float64)[-4:]  # EYE_CORNERS: right outer, inner, left ...
+    eye_px = 0.5 * (np.linalg.norm(corners[0] - corners[1])
+                    + np.linalg.norm(corners[2] - corners[3]))
+    finite = depth[np.isfinite(depth)]
+    eye_world = eye_px * float(np.median(finite)) / camera.focal if len(finite) else 0.0
+    snapped = snap_to_front(depth, pixels, FRONT_RADIUS * eye_px, FRONT_DEPTH * eye_world)
+    lift = lift_pixels(target, camera, snapped)
+    face, bary = lift.face.copy(), lift.bary.copy()
+    missed = ~lift.valid  # e.g. a grazing lid margin: keep the ray's own hit
+    if missed.any():
+        again = lift_pixels(target, camera, np.asarray(pixels, np.float64)[missed])
+        face[missed], bary[missed] = again.face, again.bary
+    return np.where(face >= 0, skin[np.maximum(face, 0)], -1), bary
+
+
+def known_closure(mesh: TrainingMesh, row: int, to_camera: np.ndarray, eyelid_cam: np.ndarray,
+                  focal: float, aspect: float, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(10,) fraction of each projected lid pair's gap that the mesh's own target of ``row``
+    closes (1 = closed), at the eyelid anchors (face, bary)."""
+    d = mesh.targets[row].astype(np.float64) @ to_camera
+    moved = eyelid_cam + np.einsum("nk,nkc->nc", bary, d[mesh.faces[face]])
+    p0 = project(torch.from_numpy(eyelid_cam), focal, aspect)
+    p1 = project(torch.from_numpy(moved), focal, aspect)
+    pairs = torch.from_numpy(PAIR_ROWS)
+    g0, g1 = lid_gaps(p0, pairs), lid_gaps(p1, pairs)
+    return (1.0 - g1 / g0.clamp(min=1e-9)).numpy()
 
 
 def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages | None:
@@ -160,12 +220,13 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
                         f" pixels, but camera.json says {camera.width}x{camera.height}")
     # anchors are lifted from this image, so mesh and image agree at rest
     ring_ids = np.concatenate([RINGS[s] for s in ("right", "left")])
-    ids = np.concatenate([EYELID_SET, ring_ids])
+    ids = np.concatenate([ring_ids, EYELID_SET])  # the eyelid set's corners last
+    n_ring = len(ring_ids)
     face, bary = lift_to_skin(world, mesh.faces, sample.eye_mask, camera, q0_all[ids, :2])
-    lmk_face, lmk_bary = face[: len(EYELID_SET)], bary[: len(EYELID_SET)]
+    lmk_face, lmk_bary = face[n_ring:], bary[n_ring:]
     if (lmk_face < 0).any():
         return None
-    ring_face, ring_bary = face[len(EYELID_SET):], bary[len(EYELID_SET):]
+    ring_face, ring_bary = face[:n_ring], bary[:n_ring]
     ring_vertices = {}
     for s, part in (("right", slice(0, len(RINGS["right"]))),
                     ("left", slice(len(RINGS["right"]), None))):
@@ -178,8 +239,9 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
     pixel_world = _anchor_points(world, mesh.faces, pixel_face, pixel_bary)
     eyelid_world = _anchor_points(world, mesh.faces, lmk_face, lmk_bary)
     eyelid_cam, pixel_cam = camera.to_camera(eyelid_world), camera.to_camera(pixel_world)
-    p0 = project(torch.from_numpy(eyelid_cam), camera.focal / camera.width,
-                 camera.height / camera.width).numpy()
+    focal, aspect = camera.focal / camera.width, camera.height / camera.width
+    p0 = project(torch.from_numpy(eyelid_cam), focal, aspect).numpy()
+    to_camera = (mesh.inputs.scale * mesh.inputs.frame) @ camera.rotation.T
     w_mesh = eye_width(p0)
     targets: list[EyeTarget] = []
     for name in EYE_IMAGE_SUPERVISED:
@@ -191,12 +253,20 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
             continue
         outside, depth = regions
         pixels, flow = np.zeros(0, np.int64), np.zeros((0, 2))
+        pair_weight = np.ones(10)
         if name in BLINKS:
             side = slice(0, 5) if BY_NAME[name].side == "right" else slice(5, 10)
             m, g = blink_targets(torch.from_numpy(p0), torch.from_numpy(PAIR_ROWS[side]),
                                  torch.tensor(w_mesh))
             motion, gap = m.numpy()[:20], np.zeros(10)
             gap[side] = g.numpy()
+            if mesh.supervised[LEARNED.index(name)]:
+                # a pair whose anchors missed the lids (the known blink leaves it open) is out
+                known = known_closure(mesh, LEARNED.index(name), to_camera, eyelid_cam, focal,
+                                      aspect, lmk_face, lmk_bary)
+                pair_weight[side] = (known[side] > MIN_KNOWN_CLOSURE).astype(np.float64)
+                if not pair_weight[side].any():
+                    continue
         else:
             rgb = read_image(path)
             if rgb.shape != neutral_rgb.shape:
@@ -211,11 +281,10 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
             flow = dense_flow(neutral_rgb, rgb).reshape(-1, 2)[small.hit[pixels]]
         targets.append(EyeTarget(row=LEARNED.index(name), blink=name in BLINKS, motion=motion,
                                  gap=gap, pixels=pixels, flow=flow, outside=outside,
-                                 depth=depth))
+                                 depth=depth, pair_weight=pair_weight))
     group, groups = coincident_groups(mesh.inputs.normalized)
-    to_camera = (mesh.inputs.scale * mesh.inputs.frame) @ camera.rotation.T
     return MeshImages(to_camera=to_camera, eyelid_cam=eyelid_cam, eyelid_face=lmk_face,
                       eyelid_bary=lmk_bary, pixel_cam=pixel_cam, pixel_face=pixel_face,
                       pixel_bary=pixel_bary, vertex_depth=camera.to_camera(world)[:, 2],
-                      focal=camera.focal / camera.width, aspect=camera.height / camera.width,
+                      focal=focal, aspect=aspect,
                       eye_width=w_mesh, group=group, groups=groups, targets=targets)
