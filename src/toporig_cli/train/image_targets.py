@@ -192,12 +192,13 @@ def lift_to_skin(world: np.ndarray, faces: np.ndarray, eye_mask: np.ndarray, cam
     return np.where(face >= 0, skin[np.maximum(face, 0)], -1), bary
 
 
-def known_closure(mesh: TrainingMesh, row: int, to_camera: np.ndarray, eyelid_cam: np.ndarray,
-                  focal: float, aspect: float, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
-    """(10,) fraction of each projected lid pair's gap that the mesh's own target of ``row``
-    closes (1 = closed), at the eyelid anchors (face, bary)."""
-    d = mesh.targets[row].astype(np.float64) @ to_camera
-    moved = eyelid_cam + np.einsum("nk,nkc->nc", bary, d[mesh.faces[face]])
+def lid_closure(delta: np.ndarray, faces: np.ndarray, to_camera: np.ndarray,
+                eyelid_cam: np.ndarray, focal: float, aspect: float, face: np.ndarray,
+                bary: np.ndarray) -> np.ndarray:
+    """(10,) fraction of each projected lid pair's gap that the normalized displacement
+    ``delta`` (V, 3) closes (1 = closed), at the eyelid anchors (face, bary)."""
+    d = np.asarray(delta, np.float64) @ to_camera
+    moved = eyelid_cam + np.einsum("nk,nkc->nc", bary, d[faces[face]])
     p0 = project(torch.from_numpy(eyelid_cam), focal, aspect)
     p1 = project(torch.from_numpy(moved), focal, aspect)
     pairs = torch.from_numpy(PAIR_ROWS)
@@ -262,8 +263,8 @@ def mesh_images(mesh: TrainingMesh, sample: Sample, folder: Path) -> MeshImages 
             gap[side] = g.numpy()
             if mesh.supervised[LEARNED.index(name)]:
                 # a pair whose anchors missed the lids (the known blink leaves it open) is out
-                known = known_closure(mesh, LEARNED.index(name), to_camera, eyelid_cam, focal,
-                                      aspect, lmk_face, lmk_bary)
+                known = lid_closure(mesh.targets[LEARNED.index(name)], mesh.faces, to_camera,
+                                    eyelid_cam, focal, aspect, lmk_face, lmk_bary)
                 pair_weight[side] = (known[side] > MIN_KNOWN_CLOSURE).astype(np.float64)
                 if not pair_weight[side].any():
                     continue
