@@ -5,7 +5,7 @@ Dimension letters: K targets, V welded vertices, F faces, N categories (51 ARKit
 For every morph target the neutral and the target at weight 1 are rendered frontally, framed
 on the face (``RENDER_SIZE`` px, the landmarks pipeline's face framing), and MediaPipe's
 blendshape classifier scores both. A target's *rise* is target-minus-neutral per category;
-the control's intended category (``reference.classifier_category``: ICT ``_L/_R`` and ARKit
+the control's intended category (``classifier_category``: ICT ``_L/_R`` and ARKit
 names, ``browInnerUp_L/_R`` and ``cheekPuff_L/_R`` -> their single ARKit category) should rise
 the most.
 
@@ -17,7 +17,7 @@ Result of one control, first match wins:
 - ``dead``: the largest displacement is under ``DEAD_FRACTION`` of the face height.
 - ``no face``: the classifier finds no face on the target render.
 - ``swap``: the mirrored category (Left <-> Right) rose more than the intended one by at least
-  ``RISE`` (the rule of ``reference.semantic_check``).
+  ``RISE``.
 - ``miss``: the intended category is not among the 3 largest rises, or rose less than ``RISE``.
 - ``pass`` otherwise. Rig score = passing / checkable controls.
 
@@ -38,10 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
+from toporig_cli import controls as ctl
 from toporig_cli.controls import _mirror_name
 from toporig_cli.errors import InputError, LandmarkError
-from toporig_cli.eval.reference import RISE, classifier_category
 from toporig_cli.landmarks.schema import LandmarkSet
+
+RISE = 0.05
+"""A category must rise by at least this much (classifier score, 0-1) to count; a mirrored
+category rising this much more than the intended one is a left/right swap."""
 
 RENDER_SIZE = 512
 FACE_MARGIN = 1.5
@@ -57,6 +61,22 @@ BLIND = frozenset({"cheekPuff", "cheekSquintLeft", "cheekSquintRight", "noseSnee
 """Categories MediaPipe's classifier outputs but does not see: on the 54 renders of the example
 rig their largest score was 0.0005 (cheekPuff) and 0.0 (the others), also for their own shapes;
 reported upstream as google-ai-edge/mediapipe issues 4436 (cheekPuff) and 4450 (noseSneer)."""
+
+
+def classifier_category(ict_or_arkit: str) -> str | None:
+    """The MediaPipe blendshape category of a control name (ICT or ARKit), or None."""
+    ict = ctl.to_ict_name(ict_or_arkit)
+    if ict is not None:
+        arkit = ctl.BY_NAME[ict].arkit
+    else:
+        arkit = {a.lower(): a for a in ctl.ARKIT_NAMES}.get(ict_or_arkit.lower())
+        if arkit is None:
+            return None
+    if arkit in ("browInnerUpLeft", "browInnerUpRight"):
+        return "browInnerUp"
+    if arkit in ("cheekPuffLeft", "cheekPuffRight"):
+        return "cheekPuff"
+    return None if arkit == "tongueOut" else arkit
 
 
 @dataclass
@@ -96,7 +116,8 @@ class ControlCheck:
         rank: its place among the rises (1 = rose the most).
         top: the ``TOP`` largest rises as (category, rise).
         mirror_rise: the mirrored category's rise (None for unsided categories).
-        displacement: the largest displacement / face height.
+        displacement: the largest displacement, in units of the check's scale (the face
+            height for ``toporig check``, mm in ``toporig eval --reference``).
     """
 
     control: str
@@ -181,42 +202,58 @@ def select(rig: LoadedRig, controls: Sequence[str] | None) -> list[int]:
 
 def check_rig(rig: LoadedRig, controls: Sequence[str] | None = None,
               on_target: Callable[[str], None] | None = None) -> CheckReport:
-    """Render and classify the neutral and each selected target; see the module docstring for
-    the rule. ``on_target(name)`` is called after each target (progress)."""
-    from toporig_cli.landmarks.detect import shared_detector
-    from toporig_cli.landmarks.render import RayTarget, frame_mesh, render
+    """Render and classify the neutral and each selected target, framed on the face; see the
+    module docstring for the rule. ``on_target(name)`` is called after each target."""
+    from toporig_cli.landmarks.render import frame_mesh
 
     lm = rig.landmarks
     cam = frame_mesh(rig.vertices, lm.up, lm.forward, width=RENDER_SIZE, height=RENDER_SIZE,
                      margin=FACE_MARGIN, focus=lm.points[lm.valid])
-    det = shared_detector(blendshapes=True)
-
-    def scores(vertices: np.ndarray) -> dict[str, float] | None:
-        img = render(None, None, cam, target=RayTarget(vertices, rig.faces), **rig.shading).rgb
-        return det.detect_blendshapes(img)
-
-    base = scores(rig.vertices)
-    if base is None:
+    sel = select(rig, controls)
+    rows = check_targets(rig.vertices, rig.faces, [rig.names[i] for i in sel], rig.deltas[sel],
+                         cam, rig.face_height, DEAD_FRACTION, rig.shading, on_target)
+    if rows is None:
         raise LandmarkError(f"{rig.path}: the blendshape classifier finds no face on the "
                             "neutral render")
+    return CheckReport(str(rig.path), rows)
+
+
+def check_targets(vertices: np.ndarray, faces: np.ndarray, names: Sequence[str],
+                  deltas: np.ndarray, camera, scale: float, dead_below: float,
+                  shading: dict | None = None,
+                  on_target: Callable[[str], None] | None = None) -> list[ControlCheck] | None:
+    """The check's verdict for each target (names (K,), deltas (K, V, 3)) seen through
+    ``camera``; displacements are measured in units of ``scale`` and a target moving less than
+    ``dead_below`` of them is dead. None when the classifier finds no face on the neutral."""
+    from toporig_cli.landmarks.detect import shared_detector
+    from toporig_cli.landmarks.render import RayTarget, render
+
+    det = shared_detector(blendshapes=True)
+    shading = shading or {}
+
+    def scores(v: np.ndarray) -> dict[str, float] | None:
+        img = render(None, None, camera, target=RayTarget(v, faces), **shading).rgb
+        return det.detect_blendshapes(img)
+
+    base = scores(vertices)
+    if base is None:
+        return None
     cats = [c for c in base if c != "_neutral"]
     seen = set(cats) - BLIND
-    sel = select(rig, controls)
-    size = np.linalg.norm(rig.deltas[sel], axis=2).max(1) / rig.face_height  # (K',)
+    size = np.linalg.norm(deltas, axis=2).max(1) / scale if len(deltas) else np.zeros(0)
     rows = []
-    for i, disp in zip(sel, size.tolist()):
-        name = rig.names[i]
+    for name, d, disp in zip(names, deltas, size.tolist()):
         cat = classifier_category(name)
         row = ControlCheck(name, cat, "not checkable", displacement=disp)
         rows.append(row)
-        if cat in seen and disp < DEAD_FRACTION:
+        if cat in seen and disp < dead_below:
             row.status = "dead"
         elif cat in seen:
-            got = scores(rig.vertices + rig.deltas[i])
+            got = scores(vertices + d)
             row.status = "no face" if got is None else _verdict(row, cat, cats, base, got)
         if on_target is not None:
             on_target(name)
-    return CheckReport(str(rig.path), rows)
+    return rows
 
 
 def _verdict(row: ControlCheck, cat: str, cats: list[str], base: dict[str, float],

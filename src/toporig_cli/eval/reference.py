@@ -35,8 +35,6 @@ EYE_CORNER_MM = 90.0
 OUTER_EYE_CORNERS = (33, 263)
 DEAD_MM = 0.1
 """A target whose largest displacement is below this (mm at scale) counts as dead."""
-RISE = 0.05
-"""The intended classifier score must rise by at least this to pass the perceptual check."""
 
 
 @dataclass
@@ -225,75 +223,39 @@ def mean_row(rows: list[dict]) -> dict:
 
 # --- perceptual check with MediaPipe's blendshape classifier -------------------------------
 
-def classifier_category(ict_or_arkit: str) -> str | None:
-    """The MediaPipe blendshape category of a control name (ICT or ARKit), or None."""
-    ict = ctl.to_ict_name(ict_or_arkit)
-    if ict is not None:
-        arkit = ctl.BY_NAME[ict].arkit
-    else:
-        arkit = {a.lower(): a for a in ctl.ARKIT_NAMES}.get(ict_or_arkit.lower())
-        if arkit is None:
-            return None
-    if arkit in ("browInnerUpLeft", "browInnerUpRight"):
-        return "browInnerUp"
-    if arkit in ("cheekPuffLeft", "cheekPuffRight"):
-        return "cheekPuff"
-    return None if arkit == "tongueOut" else arkit
-
-
-def _mirror_category(cat: str) -> str | None:
-    for a, b in (("Left", "Right"), ("Right", "Left")):
-        if cat.endswith(a):
-            return cat[: -len(a)] + b
-    return None
-
-
 def semantic_check(vertices: np.ndarray, faces: np.ndarray, up: np.ndarray, forward: np.ndarray,
                    targets: dict[str, np.ndarray], scale_mm: float = 1.0,
-                   size: int = 384) -> dict:
-    """Render the neutral and each target at weight 1 frontally, run the blendshape classifier on
-    both and test whether the intended category rose (top-1 / top-3 among the rises).
+                   size: int = 512) -> dict:
+    """``toporig check``'s rule (``eval.check``) on a reference's neutral and targets, framed
+    on the whole mesh; a target moving less than ``DEAD_MM`` is dead.
 
     Args:
         vertices: (V, 3) neutral; faces: (F, 3); up, forward: (3,) head frame.
         targets: name (ICT or ARKit) -> (V, 3) displacement.
-        scale_mm: mm per unit (for the dead-shape threshold ``DEAD_MM``).
+        scale_mm: mm per unit.
     Returns:
-        {"rows": [{target, category, rise, rank, top1, top3, swap, dead, pass}], "score": share
-        passing among checkable targets, "unseen": targets the classifier has no category for,
+        {"rows": [{target, category, rise, rank, top1, top3, swap, dead, pass, note}] for the
+        checkable targets, "score": share passing, "unseen": targets not checkable,
         "face": False when the classifier finds no face on the neutral}.
     """
-    from toporig_cli.landmarks.detect import detect_blendshapes
-    from toporig_cli.landmarks.render import frame_mesh, render
+    from toporig_cli.eval.check import check_targets
+    from toporig_cli.landmarks.render import frame_mesh
 
     cam = frame_mesh(vertices, up, forward, width=size, height=size)
-    base = detect_blendshapes(render(vertices, faces, cam).rgb)
-    if base is None:
+    names = list(targets)
+    deltas = np.stack([targets[n] for n in names]) if names else np.zeros((0,) + vertices.shape)
+    checks = check_targets(vertices, faces, names, deltas, cam, 1.0 / scale_mm, DEAD_MM)
+    if checks is None:
         return {"rows": [], "score": float("nan"), "unseen": sorted(targets), "face": False}
-    rows, unseen = [], []
-    for name, d in targets.items():
-        cat = classifier_category(name)
-        if cat is None or cat not in base:
-            unseen.append(name)
-            continue
-        dead = float(np.linalg.norm(d, axis=1).max()) * scale_mm < DEAD_MM
-        scores = detect_blendshapes(render(vertices + d, faces, cam).rgb)
-        if scores is None:
-            rows.append({"target": name, "category": cat, "rise": float("nan"), "rank": None,
-                         "top1": False, "top3": False, "swap": False, "dead": dead,
-                         "pass": False, "note": "no face on the target render"})
-            continue
-        rise = {c: scores.get(c, 0.0) - base[c] for c in base if c != "_neutral"}
-        order = sorted(rise, key=lambda c: -rise[c])
-        rank = order.index(cat) + 1
-        mirror = _mirror_category(cat)
-        swap = bool(mirror and mirror in rise and rise[mirror] > rise[cat] + RISE)
-        ok = (not dead) and rise[cat] >= RISE and rank <= 3
-        rows.append({"target": name, "category": cat, "rise": float(rise[cat]), "rank": rank,
-                     "top1": rank == 1, "top3": rank <= 3, "swap": swap, "dead": dead,
-                     "pass": bool(ok), "note": ""})
+    rows = [{"target": c.control, "category": c.category,
+             "rise": float("nan") if c.rise is None else c.rise, "rank": c.rank,
+             "top1": c.rank == 1, "top3": c.rank is not None and c.rank <= 3,
+             "swap": c.status == "swap", "dead": c.status == "dead", "pass": c.passed,
+             "note": "no face on the target render" if c.status == "no face" else ""}
+            for c in checks if c.status != "not checkable"]
     score = float(np.mean([r["pass"] for r in rows])) if rows else float("nan")
-    return {"rows": rows, "score": score, "unseen": unseen, "face": True}
+    return {"rows": rows, "score": score, "face": True,
+            "unseen": [c.control for c in checks if c.status == "not checkable"]}
 
 
 # --- one reference, all methods ------------------------------------------------------------
