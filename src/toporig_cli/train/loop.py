@@ -188,6 +188,7 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
     if cfg.init:
         init_net, _ = load_weights(cfg.init, cfg.device)
         net_cfg = init_net.cfg  # the checkpoint's widths win over --width
+        cfg.width, cfg.dropout = net_cfg.width, net_cfg.dropout
     net = TopoRigNet(net_cfg).to(cfg.device)
     if cfg.init:
         net.load_state_dict(init_net.state_dict())
