@@ -1,4 +1,5 @@
-"""``toporig eval``: the paper's §4.1 protocol on a data split, or against reference rigs."""
+"""``toporig eval``: the paper's §4.1 protocol on a data split, against reference rigs, or the
+perceptual check score on unrigged heads."""
 
 from __future__ import annotations
 
@@ -20,6 +21,9 @@ def eval_cli(
     reference: Annotated[list[Path] | None, typer.Option(
         "--reference", help="A rigged .glb/.gltf whose morph targets (ICT or ARKit names) are "
         "the answer; repeat for several.", exists=True, dir_okay=False)] = None,
+    heads: Annotated[list[str] | None, typer.Option(
+        "--heads", metavar="PATH", help="Unrigged heads to score perceptually: a .obj/.glb/.gltf/.ply file or a "
+        "folder of them; repeat for several.")] = None,
     weights: Annotated[Path | None, typer.Option(
         help="Network weights (.safetensors + .json sidecar); default: the bundled weights.",
         exists=True, dir_okay=False)] = None,
@@ -28,7 +32,9 @@ def eval_cli(
         help="Comma-separated methods: toporig, transfer (fit-and-transfer), rbf (landmark-RBF "
              "transfer), zero. zero is always added.")] = "toporig,transfer,rbf,zero",
     out: Annotated[Path, typer.Option(help="Folder for results.json/.md, per_control.csv and "
-                                           "maps/*.png.", file_okay=False)] = Path("eval-results"),
+                                           "maps/*.png (--reference: reference.json/.md, "
+                                           "--heads: heads.json/.md).",
+                                      file_okay=False)] = Path("eval-results"),
     limit: Annotated[int | None, typer.Option(
         help="Score only the split's first N identities (both streams).", min=1)] = None,
     ict: Annotated[Path | None, typer.Option(
@@ -40,9 +46,10 @@ def eval_cli(
              "face-only masks).")] = "height",
     semantic: Annotated[bool, typer.Option(
         help="Reference mode: MediaPipe blendshape-classifier check of every target.")] = True,
-    up: Annotated[str | None, typer.Option(help="Reference mode: the heads' up axis.")] = None,
+    up: Annotated[str | None, typer.Option(
+        help="Reference and heads modes: the heads' up axis (searched when not given).")] = None,
     forward: Annotated[str | None, typer.Option(
-        help="Reference mode: the direction the faces look.")] = None,
+        help="Reference and heads modes: the direction the faces look.")] = None,
     device: Annotated[str, typer.Option(help="Torch device for the network.")] = "cpu",
 ) -> None:
     """Score rigging methods with the paper's protocol (§4.1) and write the tables.
@@ -57,18 +64,27 @@ def eval_cli(
     against the reference's own targets (raw and after the best per-target gain), plus a
     MediaPipe blendshape-classifier check of each target.
 
+    With `--heads`: heads with no reference rig. Each method rigs the 45 learned controls of
+    every head and each target is scored with `toporig check`'s perceptual rule; a method's
+    score is the mean over heads of its passing share of checkable controls (zero scores 0).
+
     Example: toporig eval --data data/ --split test --limit 3 --out results/
+
+    Example: toporig eval --heads heads/ --methods toporig,rbf --out results/
     """
     from toporig_cli.errors import InputError
     from toporig_cli.eval.baselines import make_methods, parse_methods
 
-    if (data is None) == (not reference):
-        raise InputError("give either --data DIR or --reference RIGGED.glb (not both)")
+    if (data is not None) + bool(reference) + bool(heads) != 1:
+        raise InputError("give exactly one of --data DIR, --reference RIGGED.glb or "
+                         "--heads HEADS")
     names = parse_methods(methods)
     built = make_methods(names, weights, ict, device)
     weights_label = (str(weights) if weights else "bundled") if "toporig" in names else "-"
     if data is not None:
         _eval_data(data, built, split, limit, out, maps, weights_label)
+    elif heads:
+        _eval_heads(heads, built, out, up, forward)
     else:
         _eval_reference(list(reference or []), built, out, scale_by, semantic, up, forward)
 
@@ -164,3 +180,51 @@ def _eval_reference(refs: list[Path], built: list, out: Path, scale_by: str, sem
     atomic_write_text(out / "reference.json", json.dumps(jsonable(doc), indent=2))
     atomic_write_text(out / "reference.md", reference_markdown(results))
     console.print(f"wrote {out / 'reference.json'}, {out / 'reference.md'}", highlight=False)
+
+
+def _eval_heads(items: list[str], built: list, out: Path, up: str | None,
+                forward: str | None) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from toporig_cli.cli.landmarks import parse_axis
+    from toporig_cli.cli.rig import expand_inputs
+    from toporig_cli.core.files import atomic_write_text
+    from toporig_cli.eval.heads import evaluate_heads, heads_markdown
+    from toporig_cli.eval.report import jsonable
+
+    paths = expand_inputs(items)
+    up_v, fwd_v = parse_axis(up, "--up"), parse_axis(forward, "--forward")
+    with progress(transient=True) as bar:
+        task = bar.add_task("eval", total=None, info="")
+
+        def tick(done: int, total: int, info: str) -> None:
+            bar.update(task, completed=done, total=total, info=info)
+
+        run = evaluate_heads(paths, built, up_v, fwd_v, on_progress=tick)
+    for h in run.heads:
+        if h.error:
+            console_err.print(f"[yellow]{escape(h.path)}: not scored: {escape(h.error)}",
+                              highlight=False)
+        for m, err in h.failures.items():
+            console_err.print(f"[yellow]{escape(h.path)}: {m} failed: {escape(err)}",
+                              highlight=False)
+    t = Table(title=f"TopoRig perceptual check on {len(paths)} unrigged head(s)")
+    for col in ("method", "mean score", "passed / checkable", "s / head"):
+        t.add_column(col, justify="left" if col == "method" else "right")
+    for m, s in run.summary().items():
+        t.add_row(m, f"{s['score']:.3f}", f"{s['passed']} / {s['checkable']}",
+                  f"{s['seconds_per_head']:.2f}")
+    _wide().print(t)
+    per = Table(title="score per head")
+    per.add_column("head")
+    for m in run.methods:
+        per.add_column(m, justify="right")
+    for h in run.heads:
+        per.add_row(escape(Path(h.path).name), *(f"{h.reports[m].score:.3f}" if m in h.reports
+                                         else "failed" for m in run.methods))
+    _wide().print(per)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "heads.json", json.dumps(jsonable(run.to_json()), indent=1) + "\n")
+    atomic_write_text(out / "heads.md", heads_markdown(run))
+    console.print(f"wrote {out / 'heads.json'}, {out / 'heads.md'}", highlight=False)
