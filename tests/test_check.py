@@ -66,7 +66,8 @@ def test_broken_rig_is_flagged(rigged):
                              "jawOpen"])
     status = {r.control: r.status for r in report.rows}
     assert status["eyeLookOut_L"] == status["eyeLookOut_R"] == "swap"
-    assert status["eyeBlink_L"] in ("swap", "dead") and status["eyeBlink_R"] in ("swap", "dead")
+    # exchanged blinks never pass (swap, or miss/dead while the shipped blinks close weakly)
+    assert status["eyeBlink_L"] != "pass" and status["eyeBlink_R"] != "pass"
     assert status["jawOpen"] == "dead"
     assert report.score == 0.0 and np.isfinite(report.score)
 
