@@ -92,6 +92,24 @@ def test_stage2_needs_a_stage1_checkpoint(tmp_path: Path, capsys, monkeypatch) -
     assert "stage-1 checkpoint" in err and len(err.strip().splitlines()) == 1
 
 
+def test_broken_image_pairs_folder_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
+    from toporig_cli.cli.app import main
+
+    data = write_synthetic_dataset(tmp_path / "data", identities=3)
+    pairs = tmp_path / "pairs" / "000000_ict"
+    pairs.mkdir(parents=True)
+    (pairs / "camera.json").write_text("{not json")
+    (pairs / "neutral.png").write_bytes(b"\x89PNG truncated")
+    monkeypatch.setattr(sys, "argv", ["toporig", "train", "--data", str(data), "--out",
+                                      str(tmp_path / "r"), "--stage", "2", "--init", str(SHIPPED),
+                                      "--image-pairs", str(tmp_path / "pairs"), "--epochs", "1"])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    err = capsys.readouterr().err
+    assert exc.value.code != 0 and "Traceback" not in err
+    assert "camera.json" in err and "unreadable camera" in err
+
+
 @pytest.fixture(scope="module")
 def ict_data(ict_dir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("s2") / "d"

@@ -26,7 +26,7 @@ from toporig_cli.controls import BLINKS, EYE_IMAGE_SUPERVISED, LEARNED
 from toporig_cli.core.files import atomic_write_bytes, atomic_write_text
 from toporig_cli.data.dataset import DataDir, Sample
 from toporig_cli.errors import DataError
-from toporig_cli.landmarks.pipeline import encode_png
+from toporig_cli.landmarks.pipeline import decode_image, encode_png
 from toporig_cli.landmarks.render import Camera, RayTarget, frame_mesh, render
 
 IMAGE_SIZE = 512
@@ -66,12 +66,13 @@ def read_camera(path: Path) -> Camera:
 
 def read_image(path: Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    try:
+        img = decode_image(path.read_bytes())
+    except OSError as exc:
+        raise DataError(f"{path}: unreadable ({exc})") from None
     if img is None:
         raise DataError(f"{path}: not a readable image")
-    return img[:, :, ::-1].copy()
+    return img
 
 
 def render_pair_images(sample: Sample, camera: Camera,

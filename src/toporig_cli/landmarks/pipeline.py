@@ -231,7 +231,7 @@ def asset_shading(asset: "Asset", welded: "WeldedMesh") -> dict:
         tris = {i: sum(len(p.triangles) for p in prims if p.material == i and p.uv is not None)
                 for i in textured}
         best = max(tris, key=tris.get)
-        image = _decode_image(asset.materials[best].texture) if tris[best] else None
+        image = decode_image(asset.materials[best].texture) if tris[best] else None
         if image is not None:
             corners, keep_all = [], []
             for p, cmap in zip(prims, welded.corner_maps):
@@ -299,7 +299,7 @@ def encode_png(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def _decode_image(data: bytes) -> np.ndarray | None:
+def decode_image(data: bytes) -> np.ndarray | None:
     """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB, or None if undecodable."""
     import cv2
 
