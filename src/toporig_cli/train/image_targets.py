@@ -98,10 +98,9 @@ def image_motion(q0: np.ndarray, q1: np.ndarray, width: float) -> tuple[np.ndarr
     """Target (motion (20, 2), gap reduction (10,)) from eyelid-set points of two images."""
     m = q1 - q0
     corner = 0.5 * (m[CORNER_ROWS[:, 0]] + m[CORNER_ROWS[:, 1]])
-    motion = (m[:20] - corner) / width
-    gap0 = np.linalg.norm(q0[PAIR_ROWS[:, 0]] - q0[PAIR_ROWS[:, 1]], axis=1)
-    gap1 = np.linalg.norm(q1[PAIR_ROWS[:, 0]] - q1[PAIR_ROWS[:, 1]], axis=1)
-    return motion, (gap0 - gap1) / width
+    pairs = torch.from_numpy(PAIR_ROWS)
+    gaps = lid_gaps(torch.from_numpy(np.stack([q0, q1])), pairs).numpy()
+    return (m[:20] - corner) / width, (gaps[0] - gaps[1]) / width
 
 
 def dense_flow(a: np.ndarray, b: np.ndarray, size: int = FLOW_SIZE) -> np.ndarray:
