@@ -48,8 +48,8 @@ def train_cli(
     resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT's last checkpoint.")] = False,
     image_pairs: Annotated[Optional[Path], typer.Option(
         "--image-pairs", file_okay=False, exists=True,
-        help="Stage 2: image pairs DIR/<sample id>/{camera.json,neutral.png,<control>.png} "
-             "(e.g. edited photos); default: rendered into OUT/image_pairs.")] = None,
+        help="Stage 2: image pairs DIR/SAMPLE_ID/{camera.json, neutral.png, CONTROL.png} "
+             "(e.g. edited images); default: rendered into OUT/image_pairs.")] = None,
     image_meshes: Annotated[int, typer.Option(help="Stage 2: training meshes to render image "
                                                     "pairs for (0: all).", min=0)] = _DEFAULTS.image_meshes,
 ) -> None:
@@ -64,7 +64,8 @@ def train_cli(
     control, detects eyelid landmarks on both and takes dense optical flow between them.
 
     Example: toporig train --data data/ --out runs/r1 --epochs 20
-             toporig train --data data/ --out runs/r2 --stage 2 --init runs/r1/best.safetensors --epochs 10
+
+    Then: toporig train --data data/ --out runs/r2 --stage 2 --init runs/r1/best.safetensors --epochs 10
     """
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
