@@ -30,7 +30,9 @@ from fitting_cases import (part_ids, random_similarity, reference_deltas,  # noq
                            region_mesh, remesh, score)
 
 from toporig_cli import controls  # noqa: E402
-from toporig_cli.data import fitting as F  # noqa: E402
+from toporig_cli.data.anchors import ict_landmark_anchors  # noqa: E402
+from toporig_cli.prior.fit import TemplateAnchors  # noqa: E402
+from toporig_cli.prior.transfer import fit_and_transfer  # noqa: E402
 from toporig_cli.data.ict import load_ict  # noqa: E402
 
 
@@ -47,8 +49,8 @@ def main() -> None:
     edges = [float(e) for e in args.edges.split(",")]
     names = controls.LEARNED
     kidx = [controls.ICT_NAMES.index(n) for n in names]
-    anchors = (F.TemplateAnchors.from_vertices(ict.landmarks68)
-               if args.landmarks == "exact68" else F.ict_landmark_anchors(ict))
+    anchors = (TemplateAnchors.from_vertices(ict.landmarks68)
+               if args.landmarks == "exact68" else ict_landmark_anchors(ict))
     rows, per_control, per_control_zero = [], [], []
     for i in range(args.identities):
         rng = np.random.default_rng(args.seed + i)
@@ -66,7 +68,7 @@ def main() -> None:
         else:
             lm = sim.apply(v[ict.landmarks68])
         t_det = time.perf_counter() - t0
-        res = F.fit_and_transfer(tv, rf, lm, ict, names, template_anchors=anchors)
+        res = fit_and_transfer(tv, rf, lm, ict, names, template_anchors=anchors)
         t_all = time.perf_counter() - t0
         pred = sim.inverse().apply_vectors(res.deltas)
         s = score(pred, ref, 240.0 / np.ptp(rv[:, 1]))

@@ -55,7 +55,7 @@ def reference_deltas(src_v: np.ndarray, src_f: np.ndarray, deltas: np.ndarray,
     if query_faces is not None and src_part is not None:
         from scipy.spatial import cKDTree
 
-        from toporig_cli.data.fitting import mesh_components
+        from toporig_cli.prior.transfer import mesh_components
 
         comp = mesh_components(query_faces, len(query))
         near = src_part[cKDTree(src_v).query(query)[1]]
@@ -112,7 +112,7 @@ def reference_deltas_normal(src_v: np.ndarray, src_f: np.ndarray, deltas: np.nda
 def random_similarity(rng: np.random.Generator):
     from scipy.spatial.transform import Rotation
 
-    from toporig_cli.data.fitting import Similarity
+    from toporig_cli.prior.align import Similarity
 
     rot = Rotation.from_rotvec(rng.normal(size=3) * 0.6).as_matrix()
     return Similarity(float(rng.uniform(0.005, 30.0)), rot, rng.normal(size=3) * 50)

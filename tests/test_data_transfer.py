@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from toporig_cli.data import transfer as tr
+from toporig_cli.prior import surface
 from toporig_cli.data.ict import load_ict
 
 
@@ -22,7 +23,7 @@ def test_closest_point_matches_reference():
     rng = np.random.default_rng(0)
     for _ in range(40):
         a, b, c, p = rng.normal(size=(4, 3))
-        q, bary = tr.closest_point_triangles(p, a, b, c)
+        q, bary = surface.closest_point_triangles(p, a, b, c)
         assert bary.min() >= 0 and abs(bary.sum() - 1) < 1e-9
         d = np.linalg.norm(q - p)
         assert d <= _naive_closest(p, a, b, c) + 1e-9
@@ -62,7 +63,7 @@ def test_exact_remesh_recovers_ict_deltas(ict_dir):
     q0, nf, face, bary = tr.provenance_remesh(src, v.faces, groups, 0.5 * jaw,
                                               RemeshSpec("decimate", 3000))
     # carried-back vertices lie on the neutral surface
-    _, _, dist, _ = tr.closest_on_surface(src, v.faces, q0, None, None, k=8)
+    _, _, dist, _ = surface.closest_on_surface(src, v.faces, q0, None, None, k=8)
     assert dist.max() < 1e-3  # 0.01 mm (candidate search is approximate)
     k = [ICT_NAMES.index("jawOpen")]
     d = m.expressions[k][:, v.vertex_ids]

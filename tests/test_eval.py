@@ -148,7 +148,7 @@ def test_eval_cli_reference(tmp_path):
 def test_rbf_on_ict_template_is_near_exact(ict_dir):
     """On the ICT neutral itself (landmarks = the template's) the warp is ~identity, so the RBF
     baseline returns ICT's own deltas."""
-    from toporig_cli.data.fitting import FIT_REGION
+    from toporig_cli.prior.fit import FIT_REGION
     from toporig_cli.data.ict import load_ict
     from toporig_cli.eval.baselines import RBFTransfer
 
@@ -169,7 +169,7 @@ def test_rbf_on_ict_template_is_near_exact(ict_dir):
 def test_reference_on_ict_head(ict_dir, tmp_path):
     """An ICT head with two ARKit-named targets: the reference scores 0 against itself, RBF
     beats zero, and the classifier's jawOpen score rises on the rendered jawOpen target."""
-    from toporig_cli.data.fitting import FIT_REGION
+    from toporig_cli.prior.fit import FIT_REGION
     from toporig_cli.data.ict import load_ict
     from toporig_cli.eval.baselines import RBFTransfer
     from toporig_cli.eval.reference import evaluate_reference

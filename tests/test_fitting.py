@@ -1,4 +1,4 @@
-"""Tests of the classical fit-and-transfer pipeline (toporig_cli.data.fitting)."""
+"""Tests of the classical fit-and-transfer pipeline (toporig_cli.prior.transfer)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,10 @@ from scipy.spatial.transform import Rotation
 from fitting_cases import (part_ids, random_similarity, reference_deltas, region_mesh, remesh,
                            score)
 from toporig_cli import controls
-from toporig_cli.data import fitting as F
+from toporig_cli.prior.align import Similarity, align_landmarks, umeyama
+from toporig_cli.prior.fit import TemplateAnchors, compatible_query
+from toporig_cli.prior.seams import MULTIPIE_SEAMS, seam_labels
+from toporig_cli.prior.transfer import TransferConfig, fit_and_transfer, transfer_deltas
 from toporig_cli.errors import InputError, LandmarkError
 
 TRANSFER_MAE_BOUND_MM = 0.15
@@ -22,12 +25,12 @@ TRANSFER_VS_ZERO = 0.25
 def test_align_recovers_similarity_despite_outliers() -> None:
     rng = np.random.default_rng(0)
     src = rng.normal(size=(60, 3)) * 5
-    truth = F.Similarity(3.7, Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix(),
+    truth = Similarity(3.7, Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix(),
                          np.array([10.0, -4.0, 2.5]))
     dst = truth.apply(src)
     dst[:8] += rng.normal(size=(8, 3)) * 20  # 13 % gross outliers
     dst[8:10] = np.nan
-    tf, inliers = F.align_landmarks(src, dst, trim_percentile=80.0)
+    tf, inliers = align_landmarks(src, dst, trim_percentile=80.0)
     assert not inliers[:10].any()
     assert tf.scale == pytest.approx(3.7, rel=1e-9)
     np.testing.assert_allclose(tf.rotation, truth.rotation, atol=1e-9)
@@ -39,7 +42,7 @@ def test_align_recovers_similarity_despite_outliers() -> None:
 
 def test_align_needs_four_landmarks() -> None:
     with pytest.raises(LandmarkError):
-        F.align_landmarks(np.zeros((3, 3)), np.zeros((3, 3)))
+        align_landmarks(np.zeros((3, 3)), np.zeros((3, 3)))
 
 
 def test_compatible_query_matches_brute_force() -> None:
@@ -50,7 +53,7 @@ def test_compatible_query_matches_brute_force() -> None:
     qn = rng.normal(size=(80, 3))
     qn /= np.linalg.norm(qn, axis=1, keepdims=True)
     lab, qlab = rng.integers(0, 3, 500), rng.integers(0, 3, 80)
-    idx, dist = F.compatible_query(q, qn, qlab, pts, nrm, lab, k=500, min_dot=0.2)
+    idx, dist = compatible_query(q, qn, qlab, pts, nrm, lab, k=500, min_dot=0.2)
     for i in range(len(q)):  # naive reference
         ok = ((lab == qlab[i]) | (lab == 0) | (qlab[i] == 0)) & (nrm @ qn[i] > 0.2)
         d = np.where(ok, np.linalg.norm(pts - q[i], axis=1), np.inf)
@@ -62,11 +65,11 @@ def test_transfer_onto_source_vertices_is_exact() -> None:
     src = rng.random((300, 3))
     nrm = np.tile([0.0, 0.0, 1.0], (300, 1))
     deltas = rng.normal(size=(4, 300, 3)).astype(np.float32)
-    out = F.transfer_deltas(src, nrm, np.zeros(300, int), src, nrm, np.zeros(300, int),
-                            deltas, F.TransferConfig(sigma=1e-3))
+    out = transfer_deltas(src, nrm, np.zeros(300, int), src, nrm, np.zeros(300, int),
+                            deltas, TransferConfig(sigma=1e-3))
     np.testing.assert_allclose(out, deltas, atol=1e-6)
     # opposite normals never exchange motion
-    out = F.transfer_deltas(src, -nrm, np.zeros(300, int), src, nrm, np.zeros(300, int),
+    out = transfer_deltas(src, -nrm, np.zeros(300, int), src, nrm, np.zeros(300, int),
                             deltas)
     assert not out.any()
 
@@ -78,7 +81,7 @@ def test_seam_labels_split_upper_and_lower() -> None:
     lm[[60, 67, 66, 65, 64], 0] = xs
     lm[[36, 37, 38, 39, 42, 43, 44, 45, 41, 40, 47, 46], :] = np.nan
     pts = np.array([[0.0, 0.5, 0.0], [0.0, -0.5, 0.0], [0.0, 5.0, 0.0]])
-    lab = F.seam_labels(pts, lm, np.array([0.0, 1.0, 0.0]), F.MULTIPIE_SEAMS, 2.0)
+    lab = seam_labels(pts, lm, np.array([0.0, 1.0, 0.0]), MULTIPIE_SEAMS, 2.0)
     assert lab.tolist() == [1, 2, 0]
 
 
@@ -120,12 +123,12 @@ def _check(res, case) -> dict:
 def test_fit_and_transfer_known_case_68(ict, known_case) -> None:
     c = known_case
     lm = c["sim"].apply(c["v"][ict.landmarks68])  # exact correspondences
-    res = F.fit_and_transfer(c["sim"].apply(c["rv"]), c["rf"], lm, ict,
-                             template_anchors=F.TemplateAnchors.from_vertices(ict.landmarks68))
+    res = fit_and_transfer(c["sim"].apply(c["rv"]), c["rf"], lm, ict,
+                             template_anchors=TemplateAnchors.from_vertices(ict.landmarks68))
     _check(res, c)
     # the fitted neutral lands on the target surface (in the target's frame)
     fitted = c["sim"].inverse().apply(res.fitted_ict[:9409])
-    pro = F.umeyama(fitted, c["v"][:9409])
+    pro = umeyama(fitted, c["v"][:9409])
     err = np.linalg.norm(pro.apply(fitted) - c["v"][:9409], axis=1) * c["to_mm"]
     assert np.median(err) < 2.0
 
@@ -167,7 +170,8 @@ def test_transfer_cli_end_to_end(ict_dir, known_case, tmp_path) -> None:
 
 def test_fit_and_transfer_rejects_bad_input(ict) -> None:
     with pytest.raises(InputError):
-        F.fit_and_transfer(np.zeros((5, 2)), np.zeros((1, 3), int), np.zeros((68, 3)), ict)
+        fit_and_transfer(np.zeros((5, 2)), np.zeros((1, 3), int), np.zeros((68, 3)), ict,
+                         template_anchors=TemplateAnchors.from_vertices(ict.landmarks68))
     with pytest.raises(InputError):
-        F.fit_and_transfer(np.zeros((5, 3)), np.zeros((1, 3), int), np.zeros((5, 3)), ict,
-                           template_anchors=F.TemplateAnchors.from_vertices(ict.landmarks68))
+        fit_and_transfer(np.zeros((5, 3)), np.zeros((1, 3), int), np.zeros((5, 3)), ict,
+                           template_anchors=TemplateAnchors.from_vertices(ict.landmarks68))

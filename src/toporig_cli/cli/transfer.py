@@ -41,12 +41,13 @@ def transfer_cli(
     from toporig_cli import controls
     from toporig_cli.cli.landmarks import parse_axis
     from toporig_cli.core.weld import weld
-    from toporig_cli.data.fitting import rig_welded
+    from toporig_cli.data.anchors import ict_landmark_anchors
     from toporig_cli.data.ict import load_ict
     from toporig_cli.export.gltf import write_gltf
     from toporig_cli.io import load_asset
     from toporig_cli.landmarks.pipeline import detect_asset_landmarks
     from toporig_cli.landmarks.schema import load_landmarks_file
+    from toporig_cli.prior.transfer import fit_and_transfer
 
     up_v, fwd_v = parse_axis(up, "--up"), parse_axis(forward, "--forward")
     check_output(output, force, (head,) + ((landmarks,) if landmarks else ()))
@@ -57,7 +58,9 @@ def transfer_cli(
         lm = load_landmarks_file(landmarks)[0]
     else:
         lm = detect_asset_landmarks(asset, welded, up=up_v, forward=fwd_v).landmarks
-    targets, res = rig_welded(welded, lm, model, controls.LEARNED)
+    res = fit_and_transfer(welded.vertices, welded.faces, lm, model, controls.LEARNED,
+                           template_anchors=ict_landmark_anchors(model))
+    targets = welded.scatter(res.deltas)
     names = [controls.BY_NAME[n].arkit for n in res.names]
     written = write_gltf(asset, targets, names, output, welded=welded)
     t = res.timings

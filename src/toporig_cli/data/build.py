@@ -41,6 +41,7 @@ from toporig_cli.data import transfer as tr
 from toporig_cli.data import variants as var
 from toporig_cli.data.ict import ICTModel, load_ict
 from toporig_cli.errors import DataError, ToporigError
+from toporig_cli.prior.surface import closest_on_surface
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +99,7 @@ def closest_anchor(vertices: np.ndarray, faces: np.ndarray,
     bary = np.zeros((len(points), 3))
     pts = np.full((len(points), 3), np.nan)
     if ok.any():
-        f, b, _, _ = tr.closest_on_surface(vertices, faces, points[ok], None, None, k=8)
+        f, b, _, _ = closest_on_surface(vertices, faces, points[ok], None, None, k=8)
         face[ok], bary[ok] = f, b
         pts[ok] = np.einsum("lci,lc->li", vertices[faces[f]], b)
     return face, bary, pts

@@ -15,10 +15,10 @@ from typing import Callable
 
 import numpy as np
 
-from toporig_cli.data import transfer as tr
+from toporig_cli.prior.surface import closest_on_surface
 from toporig_cli.data.build import _save_npz, check_sample, closest_anchor
 from toporig_cli.data.dataset import DataDir
-from toporig_cli.features.geometry import vertex_normals
+from toporig_cli.core.geometry import vertex_normals
 
 
 def cluster_decimate(vertices: np.ndarray, faces: np.ndarray,
@@ -46,7 +46,7 @@ def coarsen_arrays(arrays: dict[str, np.ndarray], target_vertices: int) -> dict[
     if len(v) <= target_vertices * 1.2:
         return arrays
     cv, cf = cluster_decimate(v, f, target_vertices)
-    face, bary, _, _ = tr.closest_on_surface(v, f, cv, vertex_normals(cv, cf))
+    face, bary, _, _ = closest_on_surface(v, f, cv, vertex_normals(cv, cf))
     corners = f[face]  # (M, 3)
     deltas = np.einsum("kmci,mc->kmi", arrays["deltas"][:, corners].astype(np.float32), bary)
     eye = arrays["eye_mask"][corners[np.arange(len(cv)), np.argmax(bary, axis=1)]]

@@ -39,7 +39,7 @@ from toporig_cli.core.asset import Asset, Material
 from toporig_cli.core.files import atomic_write_bytes
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import ExportError
-from toporig_cli.features.geometry import vertex_normals
+from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.io.gltf import read_accessor, sniff_mime
 from toporig_cli.rig.targets import ExtraPrimitive
 

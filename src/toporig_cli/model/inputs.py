@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from toporig_cli.features.geometry import (mean_adjacency, normalize_positions, unique_edges,
+from toporig_cli.core.geometry import (mean_adjacency, normalize_positions, unique_edges,
                                            vertex_normals)
 from toporig_cli.features.landmark_features import vertex_features
 

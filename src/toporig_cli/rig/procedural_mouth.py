@@ -26,7 +26,7 @@ import numpy as np
 
 from toporig_cli.core.asset import Material
 from toporig_cli.errors import LandmarkError
-from toporig_cli.features.geometry import vertex_normals
+from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.targets import ExtraPrimitive
 

@@ -17,7 +17,7 @@ from toporig_cli.controls import BLINKS, BY_NAME, EYE_IMAGE_SUPERVISED, LEARNED
 from toporig_cli.data.dataset import Sample
 from toporig_cli.errors import DataError
 from toporig_cli.data.image_pairs import CAMERA_FILE, NEUTRAL_FILE, read_camera, read_image
-from toporig_cli.features.geometry import k_ring
+from toporig_cli.core.geometry import k_ring
 from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING, shared_detector
 from toporig_cli.landmarks.lift import lift_pixels
 from toporig_cli.landmarks.render import RayTarget, render

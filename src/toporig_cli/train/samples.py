@@ -9,7 +9,7 @@ import torch
 from toporig_cli.controls import ICT_NAMES
 from toporig_cli.data.dataset import Sample
 from toporig_cli.features.landmark_features import FOURIER_BANDS, vertex_features
-from toporig_cli.features.geometry import vertex_normals
+from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.landmarks.schema import LID_PAIRS
 from toporig_cli.model.inputs import MeshInputs, mesh_inputs
 
