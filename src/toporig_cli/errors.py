@@ -43,3 +43,17 @@ class WeightsError(ToporigError):
     """Model weights are missing, corrupt or incompatible."""
 
     exit_code = 6
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGINT arrived: unwind (removing partial outputs) and exit 128 + signal.
+
+    A BaseException, so the ``except Exception`` of a batch or a library does not swallow it.
+    """
+
+    def __init__(self, signum: int) -> None:
+        import signal
+
+        self.signum = signum
+        self.exit_code = 128 + signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")

@@ -2,6 +2,11 @@
 
 A reader of ``path`` sees either the old file or the complete new one, never a partial write,
 and a failed write leaves no temp file behind. Every writer of the project goes through here.
+Outputs get the mode ``cp`` would give a new file (0666 less the umask, 0644 under 022).
+
+Interruption: every live temp file, and every output of a run still in progress
+(:func:`provisional`), is listed here, so a signal handler can remove them all with
+:func:`remove_unfinished` before the process exits.
 """
 
 from __future__ import annotations
@@ -9,11 +14,28 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
 from toporig_cli.errors import ExportError
+
+_LIVE_TEMPS: set[Path] = set()
+_UNFINISHED: dict[Path, tuple[int, int] | None] = {}  # output -> its (inode, mtime) before
+_UMASK_LOCK = threading.Lock()
+
+
+def new_file_mode() -> int:
+    """0666 less the process umask (from /proc on Linux; elsewhere set and restored)."""
+    with contextlib.suppress(OSError, ValueError, StopIteration):
+        status = Path("/proc/self/status").read_text().splitlines()
+        mask = int(next(ln for ln in status if ln.startswith("Umask:")).split()[1], 8)
+        return 0o666 & ~mask
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return 0o666 & ~mask
 
 
 @contextlib.contextmanager
@@ -27,9 +49,11 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     if not folder.is_dir():
         raise ExportError(f"{target}: output folder {folder} does not exist")
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
     tmp = Path(tmp_name)
+    _LIVE_TEMPS.add(tmp)
     try:
+        os.fchmod(fd, new_file_mode())  # mkstemp makes 0600; outputs are for others too
+        os.close(fd)
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -38,6 +62,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    finally:
+        _LIVE_TEMPS.discard(tmp)
 
 
 @contextlib.contextmanager
@@ -59,3 +85,48 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> None:
     """Write ``text`` to ``path`` atomically."""
     atomic_write_bytes(path, text.encode(encoding))
+
+
+def _stamp(path: Path) -> tuple[int, int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns
+
+
+def _remove_if_written(path: Path, before: tuple[int, int] | None) -> None:
+    """Delete ``path`` if it was (re)written since ``before`` was taken."""
+    now = _stamp(path)
+    if now is not None and now != before:
+        with contextlib.suppress(OSError):
+            path.unlink()
+
+
+@contextlib.contextmanager
+def provisional(*paths: Path | None) -> Iterator[None]:
+    """The outputs of one run: when the block fails or is interrupted, every one of ``paths``
+    that the block (re)wrote is deleted, so a failed run leaves nothing behind (an existing
+    file the block did not touch stays)."""
+    targets = [Path(p) for p in paths if p is not None]
+    for p in targets:
+        _UNFINISHED[p] = _stamp(p)
+    try:
+        yield
+    except BaseException:
+        for p in targets:
+            _remove_if_written(p, _UNFINISHED.get(p))
+        raise
+    finally:
+        for p in targets:
+            _UNFINISHED.pop(p, None)
+
+
+def remove_unfinished() -> None:
+    """Delete every live temp file and every output of a run in progress (for a signal
+    handler that is about to end the process)."""
+    for tmp in list(_LIVE_TEMPS):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    for path, before in list(_UNFINISHED.items()):
+        _remove_if_written(path, before)
