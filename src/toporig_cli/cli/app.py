@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import importlib
+import logging
 import os
+import signal
 import sys
+import warnings
 
 import typer
 from rich.markup import escape
 
 from toporig_cli import __version__
 from toporig_cli.cli.common import console_err
-from toporig_cli.errors import ToporigError
+from toporig_cli.errors import Interrupted, ToporigError
+
+log = logging.getLogger("toporig_cli")
 
 app = typer.Typer(
     name="toporig",
@@ -54,15 +59,56 @@ for _module in _command_modules():
     importlib.import_module(f"toporig_cli.cli.{_module}")
 
 
+def _raise_interrupted(signum: int, frame) -> None:
+    """First SIGTERM/SIGINT: unwind through every ``finally`` (temp files go); later ones are
+    ignored so the unwinding itself is not cut short."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
+    raise Interrupted(signum)
+
+
+def _log_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Python/numpy warnings go to the debug log (``--verbose``), never bare to stderr."""
+    log.debug("%s: %s (%s:%s)", category.__name__, message, filename, lineno)
+
+
 def main() -> None:
     """Console-script entry point: run the app, turning our errors into one line and a code."""
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    shown = warnings.showwarning
+    try:
+        for sig in handlers:
+            signal.signal(sig, _raise_interrupted)
+        warnings.showwarning = _log_warning
+        _run()
+    finally:
+        warnings.showwarning = shown
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
+def _interrupted(signum: int) -> None:
+    from toporig_cli.core.files import remove_unfinished
+
+    remove_unfinished()
+    name = signal.Signals(signum).name
+    console_err.print(f"[bold red]error:[/] interrupted by {name}; unfinished outputs removed",
+                      highlight=False, soft_wrap=True)
+    sys.exit(128 + signum)
+
+
+def _run() -> None:
     try:
         code = app(standalone_mode=False)  # a command's typer.Exit(code) comes back here
     except ToporigError as exc:
         console_err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False,
                           soft_wrap=True)
         sys.exit(exc.exit_code)
-    except (KeyboardInterrupt, BrokenPipeError):
+    except Interrupted as exc:
+        _interrupted(exc.signum)
+    except KeyboardInterrupt:  # a SIGINT that came before our handler was in place
+        _interrupted(signal.SIGINT)
+    except BrokenPipeError:
         sys.exit(130)
     except SystemExit:
         raise

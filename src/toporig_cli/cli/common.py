@@ -1,7 +1,10 @@
-"""Shared CLI pieces: consoles, progress bars, output-path checks."""
+"""Shared CLI pieces: consoles, progress bars, output-path checks, logging, worker signals."""
 
 from __future__ import annotations
 
+import logging
+import os
+import signal
 from pathlib import Path
 
 from rich.console import Console
@@ -31,3 +34,28 @@ def check_output(output: Path, force: bool, inputs: tuple[Path, ...] = ()) -> No
         raise InputError(f"{output} exists (use --force to overwrite)")
     if output.exists() and output.is_dir():
         raise InputError(f"{output} is a directory")
+
+
+def set_verbose(verbose: bool) -> None:
+    """``--verbose``: our debug log (validator issues, search details, numpy warnings) on
+    stderr; otherwise warnings only, one line each, as they come."""
+    logger = logging.getLogger("toporig_cli")
+    if verbose and not logger.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG if verbose else logging.WARNING)
+
+
+def _worker_exit(signum: int, frame) -> None:
+    from toporig_cli.core.files import remove_unfinished
+
+    remove_unfinished()
+    os._exit(128 + signum)
+
+
+def worker_signals() -> None:
+    """In a batch worker process: SIGTERM/SIGINT delete its unfinished outputs and end it at
+    once (the parent reports; a worker must not go on to the next job)."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _worker_exit)
