@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import unquote
@@ -24,6 +25,9 @@ log = logging.getLogger(__name__)
 MAX_INPUT_BYTES = 2 * 1024**3
 """Largest file (mesh, buffer or texture) a reader accepts: 2 GiB. Override with the
 ``TOPORIG_MAX_INPUT_BYTES`` environment variable (bytes) or ``load_asset(max_bytes=...)``."""
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Outputs are float32: a coordinate beyond this overflows and is refused at load time."""
 
 DEGENERATE_AREA = 1e-14
 """A triangle is degenerate when it repeats a vertex or its area is below this fraction of the
@@ -108,8 +112,16 @@ def load_asset(path: str | os.PathLike, max_bytes: int | None = None) -> Asset:
         raise InputError(f"{p}: unknown extension {p.suffix or '(none)'!r}; "
                          f"expected one of {', '.join(SUFFIXES)}")
     check_file(p, limit)
-    asset = reader_for(suffix)(p, limit)
-    check_asset(asset)
+    with warnings.catch_warnings(), np.errstate(all="raise"):
+        warnings.simplefilter("error", RuntimeWarning)  # bad numbers are the data's fault
+        try:
+            asset = reader_for(suffix)(p, limit)
+            check_asset(asset)
+        except (FloatingPointError, RuntimeWarning) as exc:
+            raise MeshFormatError(f"{p}: numbers out of range while reading ({exc}); the file "
+                                  "is corrupt or holds values float32 cannot represent") from None
+        except RecursionError:
+            raise MeshFormatError(f"{p}: structure nested too deeply to read") from None
     return asset
 
 
@@ -127,14 +139,13 @@ def check_asset(asset: Asset) -> None:
         pos = prim.positions
         if pos.ndim != 2 or pos.shape[1] != 3:
             raise MeshFormatError(f"{where}: positions have shape {pos.shape}, expected (N, 3)")
-        bad = ~np.isfinite(pos).all(axis=1)
-        if bad.any():
-            raise MeshFormatError(f"{where}: {int(bad.sum())} vertices have NaN/inf coordinates "
-                                  f"(first: vertex {int(np.argmax(bad))})")
+        _check_float32(pos, f"{where}: positions", "vertices have NaN/inf coordinates")
         for name in ("uv", "normals", "colors"):
             arr = getattr(prim, name)
-            if arr is not None and not np.isfinite(arr).all():
-                raise MeshFormatError(f"{where}: {name} contain NaN/inf values")
+            if arr is not None:
+                _check_float32(arr, f"{where}: {name}", f"{name} entries hold NaN/inf values")
+        if not np.isfinite(prim.world).all():
+            raise MeshFormatError(f"{where}: its node transform holds NaN/inf values")
         tri = prim.triangles
         if len(tri) and (tri.min() < 0 or tri.max() >= len(pos)):
             k = int(np.argmax((tri < 0).any(1) | (tri >= len(pos)).any(1)))
@@ -142,6 +153,8 @@ def check_asset(asset: Asset) -> None:
                                   f"there are only {len(pos)} vertices")
         if len(pos):
             world = prim.world_positions()
+            _check_float32(world, f"{where}: positions after its node transform",
+                           "vertices leave the float range")
             lo, hi = np.minimum(lo, world.min(0)), np.maximum(hi, world.max(0))
     diag2 = float(np.sum((hi - lo) ** 2))
     degenerate = 0
@@ -153,6 +166,19 @@ def check_asset(asset: Asset) -> None:
     if degenerate:
         log.warning("%s: %d of %d faces are degenerate; they are kept in the file but dropped "
                     "from the welded view", path, degenerate, asset.num_triangles)
+
+
+def _check_float32(arr: np.ndarray, where: str, nonfinite: str) -> None:
+    """Refuse NaN/inf, and values that overflow the float32 every output holds."""
+    bad = ~np.isfinite(arr).reshape(len(arr), -1).all(axis=1)
+    if bad.any():
+        raise MeshFormatError(f"{where}: {int(bad.sum())} {nonfinite} "
+                              f"(first: vertex {int(np.argmax(bad))})")
+    big = (np.abs(arr) > FLOAT32_MAX).reshape(len(arr), -1).any(axis=1)
+    if big.any():
+        k = int(np.argmax(big))
+        raise MeshFormatError(f"{where}: vertex {k} holds {float(np.abs(arr[k]).max()):.3g}, "
+                              f"beyond float32's {FLOAT32_MAX:.3g} (the output cannot hold it)")
 
 
 def degenerate_faces(points: np.ndarray, triangles: np.ndarray, diag2: float) -> np.ndarray:

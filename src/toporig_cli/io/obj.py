@@ -8,7 +8,10 @@ Conventions (N vertices of a primitive, C face corners):
   OBJ's own vertex ids are never lost. Vertices no face uses appear in no primitive.
 - Polygons are fan-triangulated in file order: (v0, vi, vi+1) for i = 1..n-2.
 - Texture v is flipped to the glTF convention: ``uv = (vt_u, 1 - vt_v)``.
-- Negative (relative) indices are resolved; index 0 or past the end is an error.
+- Negative (relative) indices are resolved; a ``v`` index of 0 or past the end is an error.
+- Tolerated, with one warning line each: ``vt``/``vn`` indices the file does not define (those
+  corners lose their UV/normal, positions are kept), polygons repeating a vertex in a row (the
+  repeat is dropped; a polygon left with under 3 vertices is removed), backslash line continuations.
 - ``mtllib``/``map_Kd`` paths are relative to the OBJ's folder; paths leaving it are refused.
   A missing .mtl or texture is a warning, not an error (the geometry is still usable).
 """
@@ -30,6 +33,8 @@ from toporig_cli.io import read_file_limited, resolve_inside
 log = logging.getLogger(__name__)
 
 _CORNER = re.compile(r"-?\d+(?:/(?:-?\d+)?(?:/-?\d+)?)?")
+_CONTINUATION = re.compile(r"\\[ \t]*\r?\n")
+_HUGE_INDEX = re.compile(r"\d{19,}")  # past int64
 _STATEMENT = re.compile(r"^[ \t]*([A-Za-z_]+)[ \t]*([^#\r\n]*)", re.M)
 
 
@@ -40,7 +45,7 @@ def _decode(data: bytes, path: Path) -> str:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         text = data.decode("latin-1")
-    return text.replace("\\\r\n", " ").replace("\\\n", " ")
+    return _CONTINUATION.sub(" ", text)
 
 
 def _line_of(text: str, key: str, k: int) -> int:
@@ -99,6 +104,11 @@ def _corners(rows: list[str], text: str, path: Path) -> tuple[np.ndarray, np.nda
     """Face rows -> (C, 3) int64 raw (v, vt, vn) indices (0 = absent) and (Fp,) corner counts."""
     split = list(map(str.split, rows))
     counts = np.fromiter(map(len, split), np.int64, len(split))
+    huge = _HUGE_INDEX.search(" ".join(rows))
+    if huge:
+        k = next(k for k, row in enumerate(rows) if _HUGE_INDEX.search(row))
+        raise MeshFormatError(f"{path}:{_line_of(text, 'f', k)}: face index {huge.group()} is "
+                              "out of range")
     if len(counts) and counts.min() < 3:
         k = int(np.argmax(counts < 3))
         raise MeshFormatError(f"{path}:{_line_of(text, 'f', k)}: face has {counts[k]} "
@@ -110,7 +120,7 @@ def _corners(rows: list[str], text: str, path: Path) -> tuple[np.ndarray, np.nda
     raw = np.zeros((len(tokens), 3), np.int64)
     slashes = np.char.count(tokens, "/") if len(tokens) else np.zeros(0, np.int64)
     if len(slashes) and slashes.max() > 2:
-        raise MeshFormatError(f"{path}: face corner {tokens[np.argmax(slashes > 2)]!r} is not "
+        raise MeshFormatError(f"{path}: face corner {str(tokens[np.argmax(slashes > 2)])!r} is not "
                               "v, v/vt, v//vn or v/vt/vn")
     for k in range(3):
         sel = slashes == k
@@ -151,16 +161,41 @@ def _uniform_corners(rows: list[str], split: list[list[str]], n: int) -> np.ndar
 def _resolve(raw: np.ndarray, before: np.ndarray, total: int, what: str, path: Path,
              required: bool) -> np.ndarray:
     """1-based/negative OBJ indices -> 0-based, -1 where absent. ``before``: (C,) count of
-    elements defined before each corner's face (for negative indices)."""
+    elements defined before each corner's face (for negative indices). A bad ``v`` index is an
+    error; a bad ``vt``/``vn`` index is dropped (the corner has no UV/normal), with a warning."""
     out = np.where(raw > 0, raw - 1, np.where(raw < 0, before + raw, -1))
     if required and (raw == 0).any():
         raise MeshFormatError(f"{path}: a face uses {what} index 0 (OBJ indices start at 1)")
     bad = (raw != 0) & ((out < 0) | (out >= total))
     if bad.any():
         k = int(np.argmax(bad))
-        raise MeshFormatError(f"{path}: a face uses {what} index {raw[k]} but the file defines "
-                              f"{total} {what} entries")
+        if required:
+            raise MeshFormatError(f"{path}: a face uses {what} index {raw[k]} but the file "
+                                  f"defines {total} {what} entries")
+        kind = "texture coordinates" if what == "vt" else "normals"
+        log.warning("%s: %d of %d face corners use %s indices the file does not define (first "
+                    "%d; it has %d %s entries); their %s are dropped, positions kept", path,
+                    int(bad.sum()), len(raw), what, int(raw[k]), total, what, kind)
+        out[bad] = -1
     return out
+
+
+def _drop_repeats(vi: np.ndarray, counts: np.ndarray, path: Path) -> np.ndarray:
+    """(C,) bool: corners to keep. A corner whose vertex equals the next corner's (cyclically,
+    within its polygon) is dropped; so is every corner of a polygon left with under 3."""
+    starts = np.cumsum(counts) - counts
+    nxt = np.arange(1, len(vi) + 1)
+    nxt[starts + counts - 1] = starts
+    keep = vi != vi[nxt]
+    if keep.all():
+        return keep
+    face = np.repeat(np.arange(len(counts)), counts)
+    left = np.bincount(face[keep], minlength=len(counts))
+    keep &= (left >= 3)[face]
+    log.warning("%s: %d polygons repeat a vertex in a row; the repeats are dropped (%d polygons "
+                "left with fewer than 3 vertices removed)", path,
+                int((left < counts).sum()), int((left < 3).sum()))
+    return keep
 
 
 def _tuple_key(tuples: np.ndarray, nv: int, nvt: int, nvn: int) -> np.ndarray:
@@ -219,6 +254,14 @@ def parse_obj(data: bytes, path: Path) -> tuple[list[Primitive], list[str], list
     vi = _resolve(raw[:, 0], n_before["v"][corner_face], len(v), "v", path, True)
     ti = _resolve(raw[:, 1], n_before["vt"][corner_face], len(vt), "vt", path, False)
     ni = _resolve(raw[:, 2], n_before["vn"][corner_face], len(vn), "vn", path, False)
+    keep = _drop_repeats(vi, counts, path)
+    if not keep.all():
+        counts_kept = np.bincount(corner_face[keep], minlength=len(counts))
+        stmt_idx, counts = stmt_idx[counts_kept > 0], counts_kept[counts_kept > 0]
+        vi, ti, ni = vi[keep], ti[keep], ni[keep]
+        corner_face = np.repeat(np.arange(len(counts)), counts)
+        if not len(counts):
+            raise MeshFormatError(f"{path}: every polygon repeats its vertices (no faces left)")
     pos = np.arange(len(kc))
     last_mtl = np.maximum.accumulate(np.where(is_("usemtl"), pos, -1))[stmt_idx]
     last_grp = np.maximum.accumulate(np.where(is_("g", "o"), pos, -1))[stmt_idx]

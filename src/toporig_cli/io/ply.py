@@ -3,6 +3,9 @@
 Conventions:
 - One :class:`Primitive`, vertices in file order (``source_index`` = file index).
 - ``face`` lists (``vertex_indices``/``vertex_index``) are fan-triangulated (v0, vi, vi+1).
+- ``tristrips`` lists (strips separated by -1) become triangles as glTF does it, triangle i of
+  a strip being (v_i, v_{i+1+i%2}, v_{i+2-i%2}); the degenerate ones that stitch strips
+  together are dropped (one warning line). They follow the ``face`` triangles.
 - Vertex colors ``red/green/blue[/alpha]`` (uchar -> /255, float kept) become ``colors``.
 - UVs from ``s,t`` / ``u,v`` / ``texture_u,texture_v`` / ``texture_s,texture_t``; v is
   flipped to the glTF convention (``1 - v``), as for OBJ.
@@ -12,6 +15,7 @@ Conventions:
 
 from __future__ import annotations
 
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,8 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from toporig_cli.core.asset import Asset, Primitive
-from toporig_cli.errors import MeshFormatError, UnsupportedFeature
+from toporig_cli.errors import MeshFormatError
 from toporig_cli.io import read_file_limited
+
+log = logging.getLogger(__name__)
 
 _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
           "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
@@ -214,6 +220,34 @@ def _fan(lists: np.ndarray | list[np.ndarray]) -> np.ndarray:
     return np.stack([flat[s], flat[s + fan], flat[s + fan + 1]], 1)
 
 
+def _strip_triangles(strips: dict, path: Path) -> np.ndarray:
+    """A ``tristrips`` element -> (F, 3) int64 triangles, stitching degenerates dropped."""
+    key = next((k for k in ("vertex_indices", "vertex_index") if k in strips), None)
+    if key is None:
+        raise MeshFormatError(f"{path}: PLY tristrips element has no vertex_indices list")
+    lists = strips[key]
+    if isinstance(lists, np.ndarray):  # rows of one length
+        flat = np.c_[lists.reshape(len(lists), -1).astype(np.int64),
+                     np.full(len(lists), -1)].reshape(-1)
+    else:
+        flat = np.concatenate([np.append(np.asarray(r, np.int64), -1) for r in lists] or
+                              [np.zeros(0, np.int64)])
+    if not len(flat):
+        return np.zeros((0, 3), np.int64)
+    ends = np.flatnonzero(flat < 0)  # -1 ends a strip, and so does the end of each row
+    start = np.r_[0, ends[:-1] + 1][np.searchsorted(ends, np.arange(len(flat)))]
+    i = np.arange(len(flat) - 2)
+    in_strip = (flat[i] >= 0) & (flat[i + 1] >= 0) & (flat[i + 2] >= 0)
+    i = i[in_strip]
+    odd = (i - start[i]) % 2
+    tri = np.stack([flat[i], flat[i + 1 + odd], flat[i + 2 - odd]], 1)
+    degenerate = (tri[:, 0] == tri[:, 1]) | (tri[:, 1] == tri[:, 2]) | (tri[:, 0] == tri[:, 2])
+    if degenerate.any():
+        log.warning("%s: PLY tristrips give %d triangles; %d degenerate ones (strip stitching) "
+                    "are dropped", path, len(tri), int(degenerate.sum()))
+    return tri[~degenerate]
+
+
 def parse_ply(data: bytes, path: Path) -> Primitive:
     """PLY bytes -> one Primitive (see the module docstring)."""
     fmt, elements, offset = _parse_header(data, path)
@@ -234,8 +268,6 @@ def parse_ply(data: bytes, path: Path) -> Primitive:
         raise MeshFormatError(f"{path}: PLY vertex element lacks x/y/z")
     positions = np.stack([np.asarray(vert[k], np.float64) for k in "xyz"], 1)
     triangles = np.zeros((0, 3), np.int64)
-    if "tristrips" in values and "face" not in values:
-        raise UnsupportedFeature(f"{path}: PLY 'tristrips' are not supported; use 'face' lists")
     face = values.get("face", {})
     key = next((k for k in ("vertex_indices", "vertex_index") if k in face), None)
     if face and key is None:
@@ -248,6 +280,8 @@ def parse_ply(data: bytes, path: Path) -> Primitive:
             raise MeshFormatError(f"{path}: PLY face {short.index(True)} has fewer than 3 "
                                   "vertices")
         triangles = _fan(lists)
+    if "tristrips" in values:
+        triangles = np.concatenate([triangles, _strip_triangles(values["tristrips"], path)])
     prim = Primitive(positions=positions, triangles=triangles, name=path.stem,
                      source_index=np.arange(len(positions)))
     for un, vn in _UV_NAMES:
