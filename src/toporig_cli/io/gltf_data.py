@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import logging
 import re
 from pathlib import Path
 from urllib.parse import unquote_to_bytes
@@ -18,8 +17,6 @@ import numpy as np
 from toporig_cli.errors import InputError, MeshFormatError, UnsupportedFeature
 from toporig_cli.io import read_file_limited, resolve_inside
 from toporig_cli.io.gltf_checks import TYPE_SIZES
-
-log = logging.getLogger(__name__)
 
 COMPONENT_DTYPES = {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2", 5125: "u4", 5126: "f4"}
 _DATA_URI = re.compile(r"^data:([^,]*?)(;base64)?,(.*)$", re.S)
@@ -75,7 +72,9 @@ def load_buffers(doc: dict, binary: bytes | None, path: Path, max_bytes: int) ->
 
 def load_images(doc: dict, buffers: list[bytes], path: Path,
                 max_bytes: int) -> list[tuple[bytes | None, str]]:
-    """(bytes, mime) of every image; (None, "") for a missing external file (warned)."""
+    """(bytes, mime) of every image ((None, mime) for one with neither uri nor bufferView).
+    A missing external file is an InputError: the writer embeds images, it cannot keep a uri
+    that points at nothing."""
     out: list[tuple[bytes | None, str]] = []
     for i, img in enumerate(doc.get("images", []) or []):
         mime = img.get("mimeType", "")
@@ -85,11 +84,10 @@ def load_images(doc: dict, buffers: list[bytes], path: Path,
             try:
                 data, uri_mime = _resource(img["uri"], path, max_bytes, f"image {i}")
             except InputError as exc:
-                if "not found" not in str(exc):
-                    raise
-                log.warning("%s", exc)
-                out.append((None, mime))
-                continue
+                if "not found" in str(exc):  # the output would point at nothing
+                    raise InputError(f"{exc}; the output embeds every image, so it must be "
+                                     "there") from None
+                raise
             out.append((data, mime or uri_mime or sniff_mime(data)))
         else:
             out.append((None, mime))

@@ -80,6 +80,9 @@ def _parse_header(data: bytes, path: Path) -> tuple[str, list[_Element], int]:
             try:
                 if parts[1] == "list":
                     prop = _Prop(parts[4], _TYPES[parts[3]], _TYPES[parts[2]])
+                    if prop.count_dtype[0] not in "iu":
+                        raise MeshFormatError(f"{where}: list count type {parts[2]!r} is not "
+                                              "an integer type")
                 else:
                     prop = _Prop(parts[2], _TYPES[parts[1]])
             except (IndexError, KeyError):
@@ -111,6 +114,8 @@ def _read_binary(data: bytes, offset: int, el: _Element, order: str,
         if offset + cdt.itemsize > len(data):
             raise MeshFormatError(short)
         n = int(np.frombuffer(data, cdt, 1, offset)[0])
+        if n < 0:
+            raise MeshFormatError(f"{path}: element {el.name!r} has a list of {n} items")
         rest = [(q.name, order + q.dtype) for q in el.props[1:]]
         dt = np.dtype([("n", cdt), ("items", order + p.dtype, (n,))] + rest)
         end = offset + dt.itemsize * el.count
@@ -136,6 +141,9 @@ def _read_binary(data: bytes, offset: int, el: _Element, order: str,
                 if offset + cdt.itemsize > len(data):
                     raise MeshFormatError(short)
                 n = int(np.frombuffer(data, cdt, 1, offset)[0])
+                if n < 0:
+                    raise MeshFormatError(f"{path}: element {el.name!r} has a list of {n} "
+                                          "items")
                 offset += cdt.itemsize
                 if offset + n * idt.itemsize > len(data):
                     raise MeshFormatError(short)
@@ -186,6 +194,9 @@ def _read_ascii(lines: list[str], start: int, el: _Element,
         else:
             n = _cast(flat[starts + col], p.count_dtype, path, el, p.name).astype(np.int64)
             col += 1
+            if (n < 0).any():
+                raise MeshFormatError(f"{path}: element {el.name!r} has a list of negative "
+                                      "length")
             if (col + n > counts).any():
                 raise MeshFormatError(f"{path}: element {el.name!r} list {p.name!r} is longer "
                                       "than its row")
