@@ -8,9 +8,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from toporig_cli.cli.app import app
-from toporig_cli.cli.common import check_output, console, console_err
+from toporig_cli.cli.common import check_output, console, console_err, set_verbose, worker_signals
 from toporig_cli.errors import InputError, ToporigError
 
 OUT_SUFFIX = "_rigged.glb"
@@ -81,25 +82,44 @@ def load_net(weights: Path | None, device: str):
     return load_weights(weights, device)
 
 
-def _init_worker(weights: str | None, device: str, threads: int) -> None:
+def _init_worker(weights: str | None, device: str, threads: int, verbose: bool = False) -> None:
     import torch
 
+    worker_signals()
+    set_verbose(verbose)
     torch.set_num_threads(max(1, threads))
     _WORKER["net"], _WORKER["meta"] = load_net(Path(weights) if weights else None, device)
+
+
+def outputs_of(out: Path, preview: Path | None) -> tuple[Path, ...]:
+    """Every file one rig may write: the glTF (+ its .bin) and the contact sheet."""
+    files = (out, out.with_suffix(".bin")) if out.suffix.lower() == ".gltf" else (out,)
+    return files + ((preview,) if preview is not None else ())
+
+
+def rig_checked(src: Path, out: Path, net, opts, *, meta: dict, preview: Path | None,
+                heatmap: bool):
+    """``rig_file`` whose outputs are all deleted when it fails, is interrupted, or writes a
+    file the validator finds errors in (ExportError, exit 4: a bug of ours)."""
+    from toporig_cli.core.files import provisional
+    from toporig_cli.export.validate import reject_output
+    from toporig_cli.rig.pipeline import rig_file
+
+    with provisional(*outputs_of(out, preview)):
+        run = rig_file(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)
+        if run.validator is not None and run.validator["errors"]:
+            raise reject_output([*run.files, *([preview] if preview else [])])
+    return run
 
 
 def _run_one(job: tuple) -> dict:
     """Rig one file in a worker; never raises (the batch goes on)."""
     src, out, opts, preview, heatmap = job
-    from toporig_cli.rig.pipeline import rig_file
-
     try:
-        run = rig_file(Path(src), Path(out), _WORKER["net"], opts, meta=_WORKER["meta"],
-                       preview=Path(preview) if preview else None, heatmap=heatmap)
-        bad = run.validator is not None and run.validator["errors"] > 0
-        return {"input": src, "output": out, "ok": not bad, "targets": run.targets,
-                "error": f"validator: {run.validator['errors']} errors" if bad else None,
-                "faces": run.faces, "seconds": run.timings.get("total", 0.0),
+        run = rig_checked(Path(src), Path(out), _WORKER["net"], opts, meta=_WORKER["meta"],
+                          preview=Path(preview) if preview else None, heatmap=heatmap)
+        return {"input": src, "output": out, "ok": True, "targets": run.targets,
+                "error": None, "faces": run.faces, "seconds": run.timings.get("total", 0.0),
                 "errors": None if run.validator is None else run.validator["errors"],
                 "info": run.info, "timings": run.timings}
     except ToporigError as exc:
@@ -149,6 +169,8 @@ def rig_cli(
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
     jobs: Annotated[int, typer.Option(help="Parallel processes for a batch.", min=1)] = 1,
+    verbose: Annotated[bool, typer.Option(
+        "-v", "--verbose", help="Log details: every validator error, numpy warnings.")] = False,
 ) -> None:
     """Rig each input head: 45 learned FACS blendshapes, 8 rigid gaze targets and an inner mouth with
     rigid teeth, written as glTF morph targets (mesh.extras.targetNames).
@@ -165,6 +187,7 @@ def rig_cli(
     from toporig_cli.rig.pipeline import RigOptions
     from toporig_cli.rig.predict import resolve_device
 
+    set_verbose(verbose)
     paths = expand_inputs(inputs)
     if names not in ("ict", "arkit"):
         raise InputError(f"--names must be ict or arkit, got {names!r}")
@@ -210,20 +233,18 @@ def rig_cli(
         torch.set_num_threads(auto_threads())
         _single(paths[0], outs[0], previews[0], opts, weights, heatmap, force, dev)
         return
-    _batch(paths, outs, previews, opts, weights, heatmap, force, dev, jobs)
+    _batch(paths, outs, previews, opts, weights, heatmap, force, dev, jobs, verbose)
 
 
 def _single(src: Path, out: Path, preview: Path | None, opts, weights: Path | None,
             heatmap: bool, force: bool, dev: str) -> None:
-    from toporig_cli.rig.pipeline import rig_file
-
     if not src.exists():
         raise InputError(f"{src}: file not found")
     check_output(out, force, (src,))
     if preview is not None:
         check_output(preview, force, (src, out))
     net, meta = load_net(weights, dev)
-    run = rig_file(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)
+    run = rig_checked(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)
     t = run.timings
     stages = ", ".join(f"{k} {v:.1f}s" for k, v in t.items() if k != "total")
     val = ("" if run.validator is None else
@@ -233,16 +254,12 @@ def _single(src: Path, out: Path, preview: Path | None, opts, weights: Path | No
     console.print(f"{src} -> {out}: {run.targets} targets, {run.faces} faces, eyes {eyes}, "
                   f"mouth {run.info.get('mouth')}{val}, {t['total']:.1f}s ({stages})"
                   + (f"; preview {preview}" if preview else ""), highlight=False)
-    if run.validator is not None and run.validator["errors"]:
-        raise ToporigError(f"{out}: the Khronos validator reports "
-                           f"{run.validator['errors']} errors (see `toporig validate {out}`)")
 
 
 def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opts,
-           weights: Path | None, heatmap: bool, force: bool, dev: str, jobs: int) -> None:
-    from rich.table import Table
-
-    load_net(weights, dev)  # fail once, early, on missing or broken weights
+           weights: Path | None, heatmap: bool, force: bool, dev: str, jobs: int,
+           verbose: bool = False) -> None:
+    net_meta = load_net(weights, dev)  # fail once, early, on missing or broken weights
     results: list[dict] = []
     todo = []
     for src, out, prev in zip(paths, outs, previews):
@@ -258,43 +275,88 @@ def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opt
                             "error": str(exc)})
     jobs = max(1, min(jobs, len(todo) or 1))
     threads = max(1, (os.cpu_count() or 1) // jobs)
+    init = (str(weights) if weights else None, dev, threads, verbose)
     if jobs == 1:
-        _init_worker(str(weights) if weights else None, dev, threads)
+        import torch
+
+        torch.set_num_threads(threads)
+        _WORKER["net"], _WORKER["meta"] = net_meta
         for job in todo:
             res = _run_one(job)
             _report(res)
             results.append(res)
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker,
-                                 initargs=(str(weights) if weights else None, dev,
-                                           threads)) as pool:
-            futures = [pool.submit(_run_one, job) for job in todo]
-            for fut in as_completed(futures):
-                res = fut.result()
-                _report(res)
-                results.append(res)
+        results += _pool_run(todo, jobs, init)
     order = {str(p): i for i, p in enumerate(paths)}
     results.sort(key=lambda r: order.get(r["input"], 0))
+    console.print(summary_table(results))
+    failed = sum(not r["ok"] for r in results)
+    if failed:
+        console_err.print(f"[bold red]{failed} of {len(results)} failed[/]", highlight=False)
+        raise typer.Exit(code=1)
+
+
+def _pool_run(todo: list[tuple], jobs: int, init: tuple) -> list[dict]:
+    """Run the jobs in ``jobs`` spawned workers. When this process is interrupted, the
+    workers are stopped too (each deletes its unfinished outputs); finished outputs stay."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    results = []
+    pool = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"),
+                               initializer=_init_worker, initargs=init)
+    try:
+        futures = [pool.submit(_run_one, job) for job in todo]
+        for fut in as_completed(futures):
+            res = fut.result()
+            _report(res)
+            results.append(res)
+    except BrokenProcessPool:
+        _stop_pool(pool)
+        raise ToporigError("a rig worker process was killed (signal or out of memory); the "
+                           "outputs finished before it are kept") from None
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown()
+    return results
+
+
+def _stop_pool(pool) -> None:
+    """Cancel queued jobs, SIGTERM every worker, and SIGKILL those still alive after 10 s."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5)
+
+
+def summary_table(results: list[dict]):
+    """The batch summary: one line per head whatever the terminal width (long paths and
+    reasons are cut with an ellipsis; the full reason was printed as the head failed)."""
+    from rich.table import Table
+
     table = Table(title="toporig rig")
-    for col in ("input", "output", "status", "targets", "faces", "seconds", "validator"):
-        table.add_column(col, overflow="fold")
+    for col in ("input", "output"):
+        table.add_column(col, no_wrap=True, overflow="ellipsis", max_width=24)
+    table.add_column("status", no_wrap=True, overflow="ellipsis", ratio=1, min_width=12)
+    for col in ("targets", "faces", "seconds", "validator"):
+        table.add_column(col, no_wrap=True, overflow="ellipsis", justify="right")
     for r in results:
         if r["ok"]:
             table.add_row(r["input"], r["output"], "[green]ok[/]", str(r["targets"]),
                           str(r["faces"]), f"{r['seconds']:.1f}",
                           "-" if r["errors"] is None else f"{r['errors']} errors")
         else:
-            table.add_row(r["input"], r["output"], f"[red]failed[/]: {r['error']}", "", "", "",
-                          "")
-    console.print(table)
-    failed = sum(not r["ok"] for r in results)
-    if failed:
-        console_err.print(f"[bold red]{failed} of {len(results)} failed[/]", highlight=False)
-        raise typer.Exit(code=1)
+            table.add_row(r["input"], r["output"], f"[red]failed[/]: {escape(r['error'])}",
+                          "", "", "", "")
+    return table
 
 
 def _report(res: dict) -> None:

@@ -8,7 +8,9 @@ dict exactly as the validator prints it (``issues.numErrors``, ``issues.messages
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -16,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from toporig_cli.errors import ExportError, InputError
+
+log = logging.getLogger(__name__)
 
 SEVERITIES = {0: "error", 1: "warning", 2: "info", 3: "hint"}
 VALIDATOR_TIMEOUT_S = 300
@@ -98,3 +102,36 @@ def count_errors(report: dict[str, Any], ignore: tuple[str, ...] = ()) -> int:
     if not ignore:
         return int(report.get("issues", {}).get("numErrors", 0))
     return sum(1 for m in msgs if m.get("severity") == 0 and m.get("code") not in ignore)
+
+
+def error_lines(report: dict[str, Any]) -> list[str]:
+    """One ``CODE at POINTER: message`` line per severity-0 issue, in report order."""
+    msgs = report.get("issues", {}).get("messages", []) or []
+    out = []
+    for m in msgs:
+        if m.get("severity") == 0:
+            where = m.get("pointer", m.get("offset", ""))
+            out.append(f"{m.get('code', '?')}{f' at {where}' if where != '' else ''}: "
+                       f"{m.get('message', '')}")
+    return out
+
+
+def reject_output(files: list[str | os.PathLike]) -> ExportError:
+    """Our output failed validation (a bug of ours): delete every file written, log all the
+    validator's errors at debug level (``--verbose``) and return the one-line error to raise,
+    naming the first."""
+    first = Path(files[0])
+    try:
+        lines = error_lines(validate_gltf(first))
+    except ExportError as exc:
+        lines = [str(exc)]
+    for line in lines:
+        log.debug("%s: %s", first, line)
+    for f in files:
+        with contextlib.suppress(OSError):
+            Path(f).unlink()
+    head = lines[0] if lines else "errors reported"
+    head = head if len(head) <= 160 else head[:159] + "…"
+    more = f" (+{len(lines) - 1} more, see --verbose)" if len(lines) > 1 else ""
+    return ExportError(f"{first}: the output failed the glTF validator and was deleted: "
+                       f"{head}{more}")
