@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from toporig_cli.core.files import atomic_open, atomic_path, atomic_write_bytes, atomic_write_text
@@ -39,3 +41,46 @@ def test_atomic_path_for_libraries(tmp_path):
 def test_missing_folder(tmp_path):
     with pytest.raises(ExportError, match="does not exist"):
         atomic_write_bytes(tmp_path / "nope" / "x.glb", b"")
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_outputs_follow_the_umask(tmp_path, umask, mode):
+    """mkstemp makes 0600; an output must be readable the way ``cp`` would make it."""
+    old = os.umask(umask)
+    try:
+        atomic_write_bytes(tmp_path / "out.glb", b"x")
+        with atomic_path(tmp_path / "lib.npy") as tmp:
+            tmp.write_bytes(b"y")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "out.glb").stat().st_mode & 0o777 == mode
+    assert (tmp_path / "lib.npy").stat().st_mode & 0o777 == mode
+
+
+def test_provisional_outputs_go_when_the_run_fails(tmp_path):
+    """A failed run deletes what it wrote, but not an older file it never touched."""
+    from toporig_cli.core.files import provisional
+
+    old, new = tmp_path / "old.png", tmp_path / "new.glb"
+    old.write_bytes(b"keep me")
+    with pytest.raises(RuntimeError), provisional(new, old):
+        atomic_write_bytes(new, b"partial run")
+        raise RuntimeError("landmarks failed")
+    assert not new.exists() and old.read_bytes() == b"keep me"
+    with provisional(new):
+        atomic_write_bytes(new, b"done")
+    assert new.read_bytes() == b"done"
+
+
+def test_remove_unfinished_takes_temp_files_and_running_outputs(tmp_path):
+    """What a signal handler calls before the process exits."""
+    from toporig_cli.core.files import provisional, remove_unfinished
+
+    out = tmp_path / "out.glb"
+    with pytest.raises(FileNotFoundError), provisional(out):
+        atomic_write_bytes(out, b"written, not yet validated")
+        with atomic_open(tmp_path / "other.bin") as fh:
+            fh.write(b"half")
+            remove_unfinished()
+            assert list(tmp_path.iterdir()) == []
+    assert list(tmp_path.iterdir()) == []  # a writer that goes on fails, leaving nothing

@@ -153,3 +153,74 @@ def test_ict_loads_fast_and_keeps_v_order(ict_dir):
                   if ln.startswith("v ")], float)
     for p in asset.primitives:
         np.testing.assert_array_equal(p.positions, v[p.source_index])
+
+
+# --- tolerated quirks (issue 13): load, keep the vertex order, one warning line -------------
+
+QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+
+
+def _load_warned(tmp_path: Path, text: str, caplog) -> tuple:
+    p = tmp_path / "q.obj"
+    p.write_text(text)
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        prim = load_asset(p).primitives[0]
+    lines = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert all("\n" not in ln and "q.obj" in ln for ln in lines), lines
+    return prim, lines
+
+
+def test_dangling_normals_are_dropped_positions_and_uvs_kept(tmp_path, caplog):
+    """An export whose vn lines were stripped: Blender and trimesh load it, so do we."""
+    prim, lines = _load_warned(tmp_path, QUAD + "f 1/1/1 2/2/2 3/3/3 4/4/4\n", caplog)
+    assert len(lines) == 1 and "vn" in lines[0] and "normals are dropped" in lines[0]
+    assert prim.normals is None and prim.positions.tolist()[0] == [0, 0, 0]
+    np.testing.assert_array_equal(prim.source_index, [0, 1, 2, 3])
+    np.testing.assert_allclose(prim.uv, [[0, 1], [1, 1], [1, 0], [0, 0]])
+    np.testing.assert_array_equal(prim.triangles, [[0, 1, 2], [0, 2, 3]])
+
+
+def test_dangling_uvs_are_dropped_for_those_corners(tmp_path, caplog):
+    prim, lines = _load_warned(tmp_path, QUAD + "f 1/1 2/2 3/9 4/4\n", caplog)
+    assert len(lines) == 1 and "1 of 4 face corners use vt" in lines[0]
+    np.testing.assert_array_equal(prim.source_index, [0, 1, 2, 3])
+    np.testing.assert_allclose(prim.uv[[0, 1, 3]], [[0, 1], [1, 1], [0, 0]])
+
+
+def test_negative_indices_and_continuations(tmp_path, caplog):
+    prim, lines = _load_warned(tmp_path, QUAD + "f -4/-4 -3/-3 \\\n  -2/-2 -1/-1\n", caplog)
+    assert lines == []
+    np.testing.assert_array_equal(prim.source_index, [0, 1, 2, 3])
+    np.testing.assert_array_equal(prim.triangles, [[0, 1, 2], [0, 2, 3]])
+
+
+def test_repeated_polygon_vertices_are_dropped(tmp_path, caplog):
+    """"1 2 2 3 4 1" is the quad 1 2 3 4; "1 1 2" has no area and goes, with one warning."""
+    prim, lines = _load_warned(tmp_path, QUAD + "f 1 2 2 3 4 1\nf 1 1 2\n", caplog)
+    assert len(lines) == 1 and "2 polygons repeat a vertex" in lines[0] and \
+        "1 polygons left with fewer than 3" in lines[0]
+    np.testing.assert_array_equal(prim.source_index, [0, 1, 2, 3])
+    np.testing.assert_array_equal(prim.triangles, [[0, 1, 2], [0, 2, 3]])
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("f 1 2 9223372036854775808\n", "face index 9223372036854775808 is out of range"),
+    ("f 1/1 2/1 3/99999999999999999999\n", "out of range"),
+    ("f 1 1 1\n", "no faces left"),
+])
+def test_malformed_faces_still_one_clear_error(tmp_path, text, needle):
+    p = tmp_path / "bad.obj"
+    p.write_text(QUAD + text)
+    with pytest.raises(MeshFormatError, match=needle) as info:
+        load_asset(p)
+    assert "\n" not in str(info.value) and "bad.obj" in str(info.value)
+
+
+@pytest.mark.parametrize("coord", ["1e39", "1e308", "-3.5e38"])
+def test_coordinates_beyond_float32_are_refused_by_name(tmp_path, coord):
+    """Not "all faces are degenerate" after a page of numpy overflow warnings."""
+    p = tmp_path / "big.obj"
+    p.write_text(QUAD.replace("v 1 0 0", f"v {coord} 0 0") + "f 1 2 3 4\n")
+    with pytest.raises(MeshFormatError, match="beyond float32"):
+        load_asset(p)

@@ -70,3 +70,52 @@ def test_extra_elements_are_skipped(tmp_path):
     p.write_bytes(head + body)
     prim = load_asset(p).primitives[0]
     np.testing.assert_array_equal(prim.triangles, _fan(polys))
+
+
+def _strip_ply(tmp_path, encoding: str, strips: list[list[int]], faces=()) -> object:
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 2, 0], [1, 2, 0]], np.float32)
+    head = (f"ply\nformat {encoding} 1.0\nelement vertex {len(pos)}\nproperty float x\n"
+            "property float y\nproperty float z\n"
+            + (f"element face {len(faces)}\nproperty list uchar int vertex_indices\n"
+               if faces else "")
+            + f"element tristrips {len(strips)}\nproperty list int int vertex_indices\n"
+            "end_header\n")
+    p = tmp_path / "strips.ply"
+    if encoding == "ascii":
+        body = "".join(" ".join(map(str, r)) + "\n" for r in pos)
+        body += "".join(f"{len(f)} " + " ".join(map(str, f)) + "\n" for f in faces)
+        body += "".join(f"{len(s)} " + " ".join(map(str, s)) + "\n" for s in strips)
+        p.write_bytes(head.encode() + body.encode())
+    else:
+        body = pos.astype("<f4").tobytes()
+        body += b"".join(np.array([len(f)], "u1").tobytes() + np.array(f, "<i4").tobytes()
+                         for f in faces)
+        body += b"".join(np.array([len(s), *s], "<i4").tobytes() for s in strips)
+        p.write_bytes(head.encode() + body)
+    return p
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian"])
+def test_tristrips_become_triangles_in_input_order(tmp_path, caplog, encoding):
+    """Two strips joined by -1: triangle i of a strip is (v_i, v_i+1+i%2, v_i+2-i%2), so all
+    keep the first one's winding; vertices stay in file order."""
+    p = _strip_ply(tmp_path, encoding, [[0, 1, 2, 3, -1, 2, 3, 4, 5]])
+    prim = load_asset(p).primitives[0]
+    np.testing.assert_array_equal(prim.triangles, [[0, 1, 2], [1, 3, 2], [2, 3, 4], [3, 5, 4]])
+    np.testing.assert_array_equal(prim.source_index, np.arange(6))
+    normals = np.cross(*(prim.positions[prim.triangles[:, k]] - prim.positions[
+        prim.triangles[:, 0]] for k in (1, 2)))
+    assert (normals[:, 2] > 0).all()
+    assert not [r for r in caplog.records if r.levelname == "WARNING"]
+
+
+def test_tristrip_stitching_degenerates_dropped_with_one_warning(tmp_path, caplog):
+    p = _strip_ply(tmp_path, "ascii", [[0, 1, 2, 3, 3, 2, 2, 3, 4, 5]], faces=[[0, 1, 2]])
+    with caplog.at_level("WARNING"):
+        prim = load_asset(p).primitives[0]
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "tristrips" in warned[0] and "dropped" in warned[0]
+    assert prim.triangles[0].tolist() == [0, 1, 2]  # the face element comes first
+    tri = prim.triangles
+    assert tri[1:].tolist() == [[0, 1, 2], [1, 3, 2], [2, 3, 4], [3, 5, 4]]
+    assert ((tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])).all()
