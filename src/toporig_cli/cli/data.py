@@ -1,4 +1,5 @@
-"""``toporig data build`` and ``toporig data coarsen``: the training set from ICT FaceKit."""
+"""``toporig data build``, ``coarsen`` and ``template``: training data and the prior's template from
+ICT FaceKit."""
 
 from __future__ import annotations
 
@@ -97,3 +98,30 @@ def coarsen_cmd(
                                    on_progress=lambda done, total: bar.update(
                                        task, completed=done, total=total))
     console.print(f"{out}: {len(manifest['samples'])} coarse samples")
+
+
+@data_app.command("template")
+def template_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Template file to write "
+                                                          "(.safetensors).")],
+    ict: Annotated[str | None, typer.Option(
+        help="ICT FaceKit folder or archive (default: $TOPORIG_ICT, then ../shared/ict-facekit)."
+    )] = None,
+    vertices: Annotated[int, typer.Option(help="Remeshed vertex budget.", min=2000)] = 30_000,
+    seed: Annotated[int, typer.Option(help="Seed of the template's identity.")] = 0,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
+) -> None:
+    """Rebuild the prior's template (the rigged head ``toporig rig`` carries expressions from):
+    a reshaped, remeshed ICT identity with its 53 expressions carried exactly. The package
+    ships one in weights/template.safetensors.
+
+    Example: toporig data template --ict ../shared/ict-facekit -o template.safetensors
+    """
+    from toporig_cli.cli.common import check_output
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.data.template import build_template
+
+    check_output(out, force, ())
+    template = build_template(load_ict(ict), vertices=vertices, seed=seed)
+    template.save(out)
+    console.print(f"{out}: {template.name}, {len(template.faces)} triangles")

@@ -1,0 +1,167 @@
+"""The prior stage: a template's expressions carried onto a head's own vertices, at full
+resolution, with per-vertex confidence features (the input the TopoRig residual corrects).
+
+Stages of ``transfer_expressions``:
+
+1. ``align``: a trimmed similarity takes the head's landmarks onto the template's
+   (``prior.align``); landmarks far off after it (bad detections) leave the warp.
+2. ``warp``: a thin-plate spline takes the template's landmarks onto the head's aligned ones,
+   applied to every template vertex, so the template wraps the head's identity.
+3. ``correspond``: every head vertex takes its closest point on the warped template among
+   triangles whose normal agrees and, around the lip and lid seams, of the same side (upper
+   lip never draws from lower lip), ``prior.surface``.
+4. ``carry``: the template's deltas, barycentric at that point, mapped back to the head's
+   frame.
+
+Dimension letters: V head vertices, F head faces, K controls, L = 478 landmarks, N template
+vertices, T template triangles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toporig_cli.controls import LEARNED
+from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.errors import LandmarkError
+from toporig_cli.prior.align import align_landmarks
+from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
+                                     seam_labels)
+from toporig_cli.prior.surface import closest_on_surface, unit_face_normals
+from toporig_cli.prior.template import Template, bundled_template, control_index
+
+CONFIDENCE_CHANNELS: tuple[str, ...] = ("distance", "normal_agreement", "side", "seam_band")
+"""Per-vertex confidence features: distance to the matched template point (in tenths of the
+template's head height), dot of the head and template normals there, lip/lid side (+1 upper,
+-1 lower, 0 outside the seam bands), and 1 inside a seam band."""
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """Settings of ``transfer_expressions``.
+
+    Attributes:
+        smoothing: TPS regularization relative to the landmarks' mean squared spread (1.0:
+            chosen for the ``rbf`` baseline on a built val split; detection noise makes a tight
+            warp hurt).
+        outlier_ratio: landmarks farther than this x the median residual after the
+            similarity leave the warp.
+        candidates: template triangles tried per head vertex.
+        normal_min: cos of the largest normal disagreement allowed (~70 deg).
+        sides: keep lip and lid sides apart (``prior.seams``).
+    """
+
+    smoothing: float = 1.0
+    outlier_ratio: float = 4.0
+    candidates: int = 16
+    normal_min: float = 0.35
+    sides: bool = True
+
+
+@dataclass
+class Prior:
+    """Attributes:
+        deltas: (K, V, 3) float32 world-space deltas, one per ``controls`` entry.
+        controls: ICT names.
+        confidence: (V, 4) float32, ``CONFIDENCE_CHANNELS``.
+        face: (V,) int64 matched template triangle; bary: (V, 3) float64.
+    """
+
+    deltas: np.ndarray
+    controls: tuple[str, ...]
+    confidence: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+
+
+def tps_warp(src: np.ndarray, dst: np.ndarray, points: np.ndarray,
+             smoothing: float = 1e-3) -> np.ndarray:
+    """Thin-plate-spline (r kernel, affine part) warp taking ``src`` (L, 3) near ``dst`` (L, 3),
+    applied to ``points`` (N, 3). ``smoothing`` is relative to the landmarks' mean squared
+    spread."""
+    from scipy.interpolate import RBFInterpolator
+
+    spread = float(((src - src.mean(0)) ** 2).sum(1).mean())
+    rbf = RBFInterpolator(src, dst - src, kernel="thin_plate_spline", degree=1,
+                          smoothing=smoothing * spread)
+    return points + rbf(points)
+
+
+def side_of(labels: np.ndarray) -> np.ndarray:
+    """Seam labels (``seam_labels``: odd above, even below, 0 none) -> +1 / -1 / 0."""
+    return np.where(labels == 0, 0, np.where(labels % 2 == 1, 1, -1))
+
+
+def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.ndarray,
+                         controls: tuple[str, ...] = LEARNED, template: Template | None = None,
+                         config: PriorConfig = PriorConfig()) -> Prior:
+    """The template's ``controls`` on a welded head (see the module docstring).
+
+    Args:
+        vertices: (V, 3) welded world positions, any units and pose; faces: (F, 3).
+        landmarks: (L, 3) MediaPipe-478 world points on the surface (NaN where missing).
+        controls: ICT names, in output order.
+        template: default the bundled one.
+    Returns:
+        ``Prior``. Raises LandmarkError with fewer than 4 usable landmarks.
+    """
+    tmpl = template if template is not None else bundled_template()
+    kidx = control_index(tuple(controls))
+    verts = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces, np.int64)
+    pts = np.asarray(landmarks, np.float64)
+    tmpl_lm = tmpl.landmarks
+    # 1. align
+    to_t, _ = align_landmarks(pts, tmpl_lm)
+    tv, tlm = to_t.apply(verts), to_t.apply(pts)
+    ok = np.isfinite(tlm).all(1) & np.isfinite(tmpl_lm).all(1)
+    res = np.linalg.norm(np.where(ok[:, None], tlm - tmpl_lm, 0.0), axis=1)
+    ok &= res <= config.outlier_ratio * np.median(res[ok])
+    if ok.sum() < 4:
+        raise LandmarkError(f"only {int(ok.sum())} landmarks agree with the template")
+    # 2. warp
+    warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
+    # 3. correspond
+    normals = vertex_normals(tv, faces)
+    face, bary, dist, head_side = _correspond(warped, tmpl, tv, normals, tlm, config)
+    # 4. carry
+    corners = tmpl.faces[face]
+    expr = tmpl.deltas[kidx]
+    out = np.einsum("vj,kvjc->kvc", bary.astype(np.float32), expr[:, corners])
+    deltas = to_t.inverse().apply_vectors(out).astype(np.float32)
+    height = float(np.ptp(tmpl.vertices[:, 1]))
+    agree = np.einsum("vc,vc->v", unit_face_normals(warped, tmpl.faces)[face], normals)
+    band = near_seams(tv, tlm, MEDIAPIPE_SEAMS, SEAM_RADIUS)
+    confidence = np.stack([dist / (0.1 * height), agree, head_side, band], 1)
+    return Prior(deltas=deltas, controls=tuple(controls), confidence=confidence.astype(np.float32),
+                 face=face, bary=bary)
+
+
+def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, normals: np.ndarray,
+                tlm: np.ndarray, config: PriorConfig
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Closest compatible template point of every head vertex: face (V,), bary (V, 3),
+    dist (V,) (template units) and the head vertices' side (V,) in {-1, 0, 1}."""
+    up = np.array([0.0, 1.0, 0.0])
+    v = len(tv)
+    head_lab = np.zeros(v, np.int64)
+    tri_lab = np.zeros(len(tmpl.faces), np.int64)
+    if config.sides:
+        head_lab = seam_labels(tv, tlm, up, MEDIAPIPE_SEAMS, SEAM_RADIUS, SEAM_DEAD_ZONE)
+        t_lab = seam_labels(warped, tmpl.anchors.evaluate(warped), up, MEDIAPIPE_SEAMS,
+                            SEAM_RADIUS, SEAM_DEAD_ZONE)
+        t_lab[tmpl.group > 0] = 0
+        lab3 = t_lab[tmpl.faces]
+        tri_lab = np.where((lab3 == lab3[:, :1]).all(1), lab3[:, 0], 0)
+    face = np.zeros(v, np.int64)
+    bary = np.zeros((v, 3))
+    dist = np.zeros(v)
+    for lab in np.unique(head_lab):
+        sel = np.flatnonzero(head_lab == lab)
+        allowed = None if lab == 0 else (tri_lab == lab) | (tri_lab == 0)
+        f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
+                                        config.candidates, config.normal_min)
+        face[sel], bary[sel], dist[sel] = f, b, d
+    return face, bary, dist, side_of(head_lab).astype(np.float64)
