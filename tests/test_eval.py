@@ -150,13 +150,13 @@ def test_rbf_on_ict_template_is_near_exact(ict_dir):
     baseline returns ICT's own deltas."""
     from toporig_cli.prior.fit import FIT_REGION
     from toporig_cli.data.ict import load_ict
-    from toporig_cli.eval.baselines import RBFTransfer
+    from toporig_cli.eval.baselines import rbf_method
 
     ict = load_ict(ict_dir)
-    m = RBFTransfer(ict)
+    m = rbf_method(ict)
     hi = FIT_REGION[1]
     tris = ict.triangles[(ict.triangles <= hi).all(1)]
-    head = Head(ict.neutral[: hi + 1] * 0.01, tris, m.template_landmarks * 0.01,
+    head = Head(ict.neutral[: hi + 1] * 0.01, tris, m.template.landmarks[:, :] * 0.01,
                 np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
     pred = m.predict(head, ("jawOpen", "mouthSmile_L"))
     ref = np.stack([ict.expression(n)[: hi + 1] for n in ("jawOpen", "mouthSmile_L")]) * 0.01
@@ -171,7 +171,7 @@ def test_reference_on_ict_head(ict_dir, tmp_path):
     beats zero, and the classifier's jawOpen score rises on the rendered jawOpen target."""
     from toporig_cli.prior.fit import FIT_REGION
     from toporig_cli.data.ict import load_ict
-    from toporig_cli.eval.baselines import RBFTransfer
+    from toporig_cli.eval.baselines import rbf_method
     from toporig_cli.eval.reference import evaluate_reference
 
     ict = load_ict(ict_dir)
@@ -189,7 +189,7 @@ def test_reference_on_ict_head(ict_dir, tmp_path):
     write_gltf(asset, [d], ["jawOpen", "eyeBlinkLeft"], path, normals=False)
     rig = load_reference(path)
     assert all(r["mae_0.01mm"] == 0 for r in compare_targets(rig.deltas, rig, 1.0))
-    res = evaluate_reference(rig, [RBFTransfer(ict), ZeroMethod()], semantic=True,
+    res = evaluate_reference(rig, [rbf_method(ict), ZeroMethod()], semantic=True,
                              up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
     assert not res.failures, res.failures
     rbf, zero = res.per_method["rbf"][-1], res.per_method["zero"][-1]

@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic_data import write_synthetic_dataset  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "src" / "toporig_cli" / "weights" / "toporig.safetensors"
+SHIPPED = ROOT / "src" / "toporig_cli" / "weights" / "toporig-paper.safetensors"
 
 
 def test_blink_target_closes_the_gap_0_8_and_0_2() -> None:

@@ -10,6 +10,7 @@ import typer
 
 from toporig_cli.cli.app import app
 from toporig_cli.cli.common import console, progress
+from toporig_cli.errors import InputError
 from toporig_cli.train.config import TrainConfig
 
 _DEFAULTS = TrainConfig(data=Path("."), out=Path("."))
@@ -20,6 +21,9 @@ def train_cli(
     data: Annotated[Path, typer.Option("--data", help="Folder made by `toporig data build`.",
                                        exists=True, file_okay=False)],
     out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
+    model: Annotated[str, typer.Option(
+        help="toporig: learn a residual on top of the correspondence prior (the default rig); "
+             "paper: the paper's network, predicting displacements outright.")] = _DEFAULTS.model,
     stage: Annotated[int, typer.Option(help="1: mesh supervision. 2: from a stage-1 --init, adds "
                                             "eyelid image supervision and refinement streams.",
                                        min=1, max=2)] = 1,
@@ -55,6 +59,10 @@ def train_cli(
 ) -> None:
     """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
 
+    The default --model toporig learns a correction of the correspondence prior (computed per
+    sample from its own detected landmarks, as `toporig rig` does): step 0 is the prior itself,
+    and a checkpoint is kept only if it beats the prior on validation on every stream.
+
     Writes OUT/best.safetensors (+ .json: config, controls, validation MAE/Q95 in mm beside zero
     displacement), OUT/last.safetensors, OUT/log.jsonl and OUT/curves.png. Checkpoints every few
     minutes; --resume continues after a kill. Under `torchrun --nproc-per-node N` it trains with
@@ -70,7 +78,9 @@ def train_cli(
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
 
-    cfg = TrainConfig(data=data, out=out, stage=stage, init=init, epochs=epochs, batch=batch,
+    if model not in ("toporig", "paper"):
+        raise InputError(f"--model must be toporig or paper, got {model!r}")
+    cfg = TrainConfig(data=data, out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
                       val_meshes=val_meshes,
                       max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),

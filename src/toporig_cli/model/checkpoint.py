@@ -18,9 +18,17 @@ from toporig_cli.model.network import NetworkConfig, TopoRigNet
 WEIGHTS_FORMAT = "toporig-weights/1"
 
 
-def bundled_weights() -> Path:
-    """The weights shipped with the package (``weights/toporig.safetensors``)."""
-    return Path(str(resources.files("toporig_cli.weights") / "toporig.safetensors"))
+MODELS: dict[str, str] = {"toporig": "toporig.safetensors",
+                          "paper": "toporig-paper.safetensors"}
+"""Bundled weights per ``--model``: the corrective network (prior + residual), and the paper's
+network that predicts displacements outright."""
+
+
+def bundled_weights(model: str = "toporig") -> Path:
+    """The weights shipped with the package for ``model`` (``MODELS``)."""
+    if model not in MODELS:
+        raise WeightsError(f"--model must be one of {', '.join(MODELS)}, got {model!r}")
+    return Path(str(resources.files("toporig_cli.weights") / MODELS[model]))
 
 
 def save_weights(path: Path, net: TopoRigNet, meta: dict) -> None:
@@ -33,9 +41,11 @@ def save_weights(path: Path, net: TopoRigNet, meta: dict) -> None:
     atomic_write_bytes(path.with_suffix(".json"), json.dumps(sidecar, indent=2).encode())
 
 
-def load_weights(path: Path | None = None, device: str = "cpu") -> tuple[TopoRigNet, dict]:
-    """Load a network and its sidecar metadata; the bundled weights when ``path`` is None."""
-    path = Path(path) if path else bundled_weights()
+def load_weights(path: Path | None = None, device: str = "cpu", model: str = "toporig"
+                 ) -> tuple[TopoRigNet, dict]:
+    """Load a network and its sidecar metadata; the bundled weights of ``model`` when ``path``
+    is None."""
+    path = Path(path) if path else bundled_weights(model)
     sidecar = path.with_suffix(".json")
     if not path.is_file():
         raise WeightsError(f"{path}: no such weights file")

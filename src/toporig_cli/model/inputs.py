@@ -76,3 +76,15 @@ def mesh_inputs(vertices: np.ndarray, faces: np.ndarray, landmarks: np.ndarray |
     z = vertex_features(normalized, vertex_normals(normalized, faces), lmk)
     return MeshInputs(z=torch.from_numpy(z), adjacency=sparse_tensor(mean_adjacency(len(vertices), edges)),
                       normalized=normalized, landmarks=lmk, edges=edges, frame=frame, scale=scale)
+
+
+def prior_channels(inputs: MeshInputs, deltas: np.ndarray, confidence: np.ndarray
+                   ) -> torch.Tensor:
+    """The corrective network's prior input: world prior deltas (K, V, 3) and confidence
+    (V, C) -> (K, V, 3 + C) float32 (normalized canonical deltas x ``PRIOR_DELTA_SCALE``,
+    then the confidence features)."""
+    from toporig_cli.model.network import PRIOR_DELTA_SCALE
+
+    d = inputs.to_normalized(np.asarray(deltas, np.float64)) * PRIOR_DELTA_SCALE
+    conf = np.broadcast_to(np.asarray(confidence, np.float64), (len(d), *confidence.shape))
+    return torch.from_numpy(np.concatenate([d, conf], axis=-1).astype(np.float32))

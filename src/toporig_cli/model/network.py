@@ -17,6 +17,9 @@ from torch import nn
 from toporig_cli.controls import NUM_CONTROLS
 from toporig_cli.features.landmark_features import FEATURE_DIM
 
+PRIOR_DELTA_SCALE = 10.0
+"""Prior deltas enter the network multiplied by this (normalized-mesh deltas are ~0.01-0.1)."""
+
 
 @dataclass(frozen=True)
 class NetworkConfig:
@@ -30,6 +33,9 @@ class NetworkConfig:
     global_layers: int = 2
     cond_layers: int = 2
     dropout: float = 0.3
+    prior_dim: int = 0
+    """Per-(control, vertex) prior channels (``model.inputs.prior_channels``); 0 is the paper's
+    network, which predicts the displacement outright."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -103,7 +109,13 @@ class ConditionalLayer(nn.Module):
 
 
 class TopoRigNet(nn.Module):
-    """f(V, N, L, T, c_AU) = displacement per vertex, in normalized mesh units."""
+    """f(V, N, L, T, c_AU) = displacement per vertex, in normalized mesh units.
+
+    With ``cfg.prior_dim`` > 0 it is the corrective form: the queried control's prior delta
+    and the prior's confidence features, encoded per vertex, join the vertex code entering the
+    conditional layers, and the output is prior + residual. The residual head starts at zero, so
+    an untrained network returns the prior exactly.
+    """
 
     def __init__(self, cfg: NetworkConfig = NetworkConfig()) -> None:
         super().__init__()
@@ -116,6 +128,18 @@ class TopoRigNet(nn.Module):
         self.displacement = mlp(cfg.width + cfg.cond_width, 3, cfg.width, cfg.dropout)
         nn.init.zeros_(self.displacement[-1].weight)
         nn.init.zeros_(self.displacement[-1].bias)
+        if cfg.prior_dim:
+            self.prior_encoder = mlp(cfg.prior_dim, cfg.width, cfg.width, cfg.dropout)
+
+    @property
+    def corrective(self) -> bool:
+        """Whether this is the prior + residual form."""
+        return self.cfg.prior_dim > 0
+
+    def residual_is_zero(self) -> bool:
+        """True when the residual head outputs exactly zero (an untrained corrective network)."""
+        last = self.displacement[-1]
+        return bool((last.weight == 0).all() and (last.bias == 0).all())
 
     def encode(self, z: torch.Tensor, adjacency: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The AU-independent part: x0 (V, H), first surface term s0 (V, H), g (H_g,)."""
@@ -124,15 +148,28 @@ class TopoRigNet(nn.Module):
         return x0, s0, self.global_encoder(z, adjacency)
 
     def decode(self, encoded: tuple[torch.Tensor, ...], adjacency: torch.Tensor,
-               c_au: torch.Tensor) -> torch.Tensor:
-        """c_au: (B, num_controls) control vectors -> (B, V, 3) displacements."""
+               c_au: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
+        """c_au: (B, num_controls) control vectors -> (B, V, 3) displacements.
+
+        prior: (B, V, prior_dim) prior channels, required by the corrective form; its first
+        three channels are the prior delta (times ``PRIOR_DELTA_SCALE``) the residual adds to.
+        """
         x0, s0, g = encoded
         c = self.control(torch.cat([c_au, g[None].expand(len(c_au), -1)], dim=-1))
-        x = self.layers[0](x0[None], s0, c)
+        x_in = x0[None]
+        if self.corrective:
+            if prior is None:
+                raise ValueError("the corrective network needs the prior channels")
+            x_in = x_in + self.prior_encoder(prior)
+        x = self.layers[0](x_in, s0, c)
         for layer in self.layers[1:]:
             x = layer(x, layer.surface(x, adjacency), c)
         cc = c[:, None, :].expand(-1, x.shape[1], -1)
-        return self.displacement(torch.cat([x, cc], dim=-1))
+        out = self.displacement(torch.cat([x, cc], dim=-1))
+        if self.corrective:
+            out = out + prior[..., :3] / PRIOR_DELTA_SCALE
+        return out
 
-    def forward(self, z: torch.Tensor, adjacency: torch.Tensor, c_au: torch.Tensor) -> torch.Tensor:
-        return self.decode(self.encode(z, adjacency), adjacency, c_au)
+    def forward(self, z: torch.Tensor, adjacency: torch.Tensor, c_au: torch.Tensor,
+                prior: torch.Tensor | None = None) -> torch.Tensor:
+        return self.decode(self.encode(z, adjacency), adjacency, c_au, prior)

@@ -1,4 +1,5 @@
-"""The whole rig of one head: landmarks -> network -> rigid eyes and mouth -> named targets.
+"""The whole rig of one head: landmarks -> prior (+ residual) -> rigid eyes and mouth -> named
+targets.
 
 Dimension letters: V welded vertices, F welded faces, K output targets, L = 478 landmarks.
 
@@ -12,7 +13,11 @@ Stages (each timed into ``RigResult.timings``):
    (``rig.gaze.find_eyes``). A fused eye's surface is left as it is: the inserted eyeball sits
    behind it, so its rotation only shows where the face has an opening.
 4. ``mouth_detect``: the input's own teeth/tongue/mouth bag (``rig.mouth.find_oral_geometry``).
-5. ``features`` + ``network``: the 45 learned controls on the whole welded mesh, AU-chunked.
+5. ``prior`` (+ ``features``, ``network``): the 45 expression controls. The default model
+   (``--model toporig``) carries the bundled template's expressions onto the welded mesh at
+   full resolution (``prior.expressions``) and adds the corrective network's residual (skipped
+   while the residual is untrained: the prior is the rig). ``--model paper`` runs the paper's
+   network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
    network's eye motion is suppressed for gaze, App. C); gaze = rigid rotations about each
    sphere centre (no lid-follow: the network is not trained on the 8 gaze controls, so the skin
@@ -68,6 +73,8 @@ class RigOptions:
         up, forward: (3,) head axes, when known (skips the orientation search).
         device: torch device for the network.
         chunk: controls decoded per network call (None: from the vertex count).
+        model: "toporig" (the correspondence prior corrected by the network's residual) or
+            "paper" (the paper's network alone); picks the bundled weights when none are given.
     """
 
     names: str = "ict"
@@ -81,6 +88,7 @@ class RigOptions:
     forward: np.ndarray | None = None
     device: str = "cpu"
     chunk: int | None = None
+    model: str = "toporig"
 
 
 class _Timer:
@@ -250,14 +258,14 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
     from toporig_cli.rig import gaze as gz
     from toporig_cli.rig import mouth as mo
-    from toporig_cli.rig.predict import fourier_from_meta, predict_displacements
     from toporig_cli.rig.procedural_mouth import build_inner_mouth
 
     opts = options or RigOptions()
     if net is None or isinstance(net, (str, Path)):
         from toporig_cli.model.checkpoint import load_weights
 
-        net, meta = load_weights(Path(net) if net is not None else None, opts.device)
+        net, meta = load_weights(Path(net) if net is not None else None, opts.device,
+                                 opts.model)
     timer = _Timer()
     info: dict = {}
     names, sources = output_plan(opts)
@@ -308,16 +316,10 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     learned_needed = sorted({s for src in sources for s in src if s in LEARNED},
                             key=ICT_NAMES.index)
     jaw_needed = learned_needed  # the controls the network runs for (jaw motion per control)
-    with timer("features"):
-        from toporig_cli.model.inputs import mesh_inputs
-
-        inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, up, forward)
-    with timer("network"):
-        learned = predict_displacements(net, mesh.vertices, mesh.faces, lm.points, up, forward,
-                                        jaw_needed, chunk_vertices=opts.chunk,
-                                        device=opts.device, fourier=fourier_from_meta(meta or {}),
-                                        inputs=inputs)
-    del inputs
+    if net.corrective:
+        learned, gaze_skin = _corrected(net, meta, mesh, lm, jaw_needed, opts, timer, info)
+    else:
+        learned, gaze_skin = _paper(net, meta, mesh, lm, jaw_needed, opts, timer), {}
     row = {c: i for i, c in enumerate(jaw_needed)}
 
     with timer("post"):
@@ -347,7 +349,10 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         info["mouth"] = ("kept" if has_oral else "none")
         if (opts.mouth and not has_oral) or opts.replace_mouth:
             try:
-                mouth_parts = build_inner_mouth(lm, up, forward)
+                mouth_parts = build_inner_mouth(
+                    lm, up, forward, skin=mesh,
+                    jaw_poses=[(learned[row[c]], rot[row[c]], trans[row[c]])
+                               for c in mo.JAW_CONTROLS if c in row])
                 info["mouth"] = "inserted" + (" (input's kept, jaw-coupled)" if has_oral else "")
             except LandmarkError as exc:
                 log.warning("%s: no inner mouth: %s", asset.path, exc)
@@ -419,6 +424,48 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                        welded=mesh, landmarks=lm)
     result.info["cpu_s"] = {k: round(v, 3) for k, v in timer.cpu.items()}
     return result
+
+
+def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
+               controls: list[str], opts: RigOptions, timer: _Timer, info: dict
+               ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The default model: the correspondence prior (stage ``prior``), corrected by the
+    network's residual (stage ``network``; skipped when the residual is untrained). Returns the
+    (K, V, 3) learned deltas and the prior's skin motion of the gaze controls."""
+    from toporig_cli.model.inputs import mesh_inputs
+    from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.rig.predict import correct_prior, fourier_from_meta
+
+    gaze = [g for g in GAZE if opts.gaze]
+    with timer("prior"):
+        prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points,
+                                     tuple(controls) + tuple(gaze))
+    k = len(controls)
+    learned = prior.deltas[:k]
+    info["model"] = "prior" if net.residual_is_zero() else "prior + residual"
+    if k and not net.residual_is_zero():
+        with timer("features"):
+            inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
+        with timer("network"):
+            learned = correct_prior(net, inputs, learned, prior.confidence, controls,
+                                    device=opts.device, chunk=opts.chunk,
+                                    fourier=fourier_from_meta(meta or {}))
+    return learned, {g: prior.deltas[k + i] for i, g in enumerate(gaze)}
+
+
+def _paper(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
+           controls: list[str], opts: RigOptions, timer: _Timer) -> np.ndarray:
+    """The paper's network (``--model paper``): displacements predicted outright."""
+    from toporig_cli.model.inputs import mesh_inputs
+    from toporig_cli.rig.predict import fourier_from_meta, predict_displacements
+
+    with timer("features"):
+        inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
+    with timer("network"):
+        return predict_displacements(net, mesh.vertices, mesh.faces, lm.points, lm.up,
+                                     lm.forward, controls, chunk_vertices=opts.chunk,
+                                     device=opts.device, fourier=fourier_from_meta(meta or {}),
+                                     inputs=inputs)
 
 
 def write_rig(asset: Asset, result: RigResult, out: Path, validate: bool = True) -> dict:

@@ -94,6 +94,9 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
     if net.cfg.num_controls != NUM_CONTROLS:
         raise WeightsError(f"weights expect {net.cfg.num_controls} controls, this tool has "
                            f"{NUM_CONTROLS}")
+    if net.corrective:
+        raise WeightsError("these weights correct a prior (``correct_prior``), they are not the "
+                           "paper's network")
     if inputs is None:
         inputs = mesh_inputs(vertices, faces, landmarks, up, forward)
     k, v = len(controls), len(inputs.normalized)
@@ -117,6 +120,42 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
             d = (split(adj, c_au) if split is not None else net.decode(encoded, adj, c_au))
             d = d.float().cpu().numpy()
             out[start:start + len(d)] = inputs.to_world(d.astype(np.float64))
+    return out
+
+
+def correct_prior(net: TopoRigNet, inputs: MeshInputs, prior_deltas: np.ndarray,
+                  confidence: np.ndarray, controls: Sequence[str], *, device: str = "cpu",
+                  chunk: int | None = None, fourier: bool = True) -> np.ndarray:
+    """prior + the corrective network's residual, world space (K, V, 3) float32.
+
+    ``prior_deltas`` (K, V, 3) world deltas of ``controls`` and ``confidence`` (V, C) come from
+    ``prior.expressions.transfer_expressions``. An untrained residual (a zero head) returns
+    the prior itself without running the network.
+    """
+    from toporig_cli.model.inputs import prior_channels
+
+    if not net.corrective:
+        raise WeightsError("these weights are the paper's network, not a corrective one")
+    prior_deltas = np.asarray(prior_deltas, np.float32)
+    if net.residual_is_zero() or len(controls) == 0:
+        return prior_deltas.copy()
+    k, v = prior_deltas.shape[:2]
+    chunk = int(chunk) if chunk else chunk_for(v, net.cfg.width)
+    z = inputs.z
+    if not fourier:
+        z = z.clone()
+        z[:, -6 * FOURIER_BANDS:] = 0.0
+    ids = torch.tensor([ICT_NAMES.index(c) for c in controls], dtype=torch.int64)
+    out = np.empty_like(prior_deltas)
+    net.eval()
+    with torch.no_grad():
+        adj = inputs.adjacency.to(device)
+        encoded = net.encode(z.to(device), adj)
+        for start in range(0, k, chunk):
+            sl = slice(start, start + chunk)
+            p = prior_channels(inputs, prior_deltas[sl], confidence).to(device)
+            d = net.decode(encoded, adj, control_vectors(ids[sl], device), p)
+            out[sl] = inputs.to_world(d.float().cpu().numpy().astype(np.float64))
     return out
 
 
@@ -223,4 +262,4 @@ def _splittable(net: TopoRigNet) -> bool:
                 and isinstance(m[4], nn.Linear))
 
     return all(ok(l.cond) and ok(l.surf) for l in net.layers) and ok(net.displacement) \
-        and not net.training
+        and not net.training and not net.corrective

@@ -12,6 +12,7 @@ class TrainConfig:
 
     data: Path
     out: Path
+    model: str = "toporig"  # "toporig": prior + residual; "paper": the paper's network alone
     stage: int = 1
     init: Path | None = None
     epochs: int = 20

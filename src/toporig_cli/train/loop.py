@@ -29,6 +29,7 @@ from toporig_cli.eval.metrics import PairError, pair_error, summarize
 from toporig_cli.features.landmark_features import drop_landmarks
 from toporig_cli.model.checkpoint import load_weights, save_weights
 from toporig_cli.model.network import NetworkConfig, TopoRigNet, control_vectors
+from toporig_cli.prior.expressions import CONFIDENCE_CHANNELS
 from toporig_cli.train.config import TrainConfig
 from toporig_cli.train.losses import mesh_loss
 from toporig_cli.train.samples import TrainingMesh, training_mesh
@@ -46,7 +47,8 @@ def load_split(cfg: TrainConfig, data: DataDir, split: str,
         records = [r for r in records if r["identity"] in keep]
     if limit is not None and len(records) > limit:
         records = [records[i] for i in np.linspace(0, len(records) - 1, limit).astype(int)]
-    return [training_mesh(data.load(r), data.controls, cfg.landmarks) for r in records]
+    return [training_mesh(data.load(r), data.controls, cfg.landmarks, cfg.model == "toporig")
+            for r in records]
 
 
 def mesh_step_loss(net: torch.nn.Module, mesh: TrainingMesh, rows: np.ndarray,
@@ -56,7 +58,8 @@ def mesh_step_loss(net: torch.nn.Module, mesh: TrainingMesh, rows: np.ndarray,
     lmk = drop_landmarks(lmk, rng) if lmk is not None else None
     z = mesh.features(lmk, cfg.fourier).to(cfg.device)
     adj = mesh.inputs.adjacency.to(cfg.device)
-    pred = net(z, adj, control_vectors(mesh.controls[rows], cfg.device))
+    pred = net(z, adj, control_vectors(mesh.controls[rows], cfg.device),
+               mesh.prior_input(rows, cfg.device))
     target = torch.from_numpy(mesh.targets[rows].astype(np.float32)).to(cfg.device)
     neutral = torch.from_numpy(mesh.inputs.normalized.astype(np.float32)).to(cfg.device)
     loss = mesh_loss(pred, target, neutral, torch.from_numpy(mesh.inputs.edges).to(cfg.device),
@@ -72,7 +75,8 @@ def predict_rows(net: TopoRigNet, mesh: TrainingMesh, rows: np.ndarray, cfg: Tra
     adj = mesh.inputs.adjacency.to(cfg.device)
     encoded = net.encode(z, adj)
     chunk = max(1, cfg.vertex_budget // mesh.num_vertices)
-    out = [net.decode(encoded, adj, control_vectors(mesh.controls[rows[i:i + chunk]], cfg.device)).cpu().numpy()
+    out = [net.decode(encoded, adj, control_vectors(mesh.controls[rows[i:i + chunk]], cfg.device),
+                      mesh.prior_input(rows[i:i + chunk], cfg.device)).cpu().numpy()
            for i in range(0, len(rows), chunk)]
     return np.concatenate(out)
 
@@ -94,31 +98,47 @@ def blink_closure(mesh: TrainingMesh, row: int, delta: np.ndarray) -> float | No
 
 def validate(net: TopoRigNet, meshes: list[TrainingMesh], cfg: TrainConfig) -> dict:
     """MAE / Q95 in mm (240 mm heads, > 0.01 mm mask) per stream, with zero displacement
-    beside, and the mean blink closure of model and reference ("blink_closure")."""
+    beside (and the prior alone, the corrective network's step 0), and the mean blink closure
+    of model, prior and reference ("blink_closure")."""
     net.eval()
     by_stream: dict[str, dict[str, list[PairError]]] = {}
-    closure: dict[str, list[float]] = {"model": [], "reference": []}
+    closure: dict[str, list[float]] = {"model": [], "reference": [], "prior": []}
     for mesh in meshes:
         rows = np.flatnonzero(mesh.supervised)
         pred = predict_rows(net, mesh, rows, cfg)
-        acc = by_stream.setdefault(mesh.stream, {"model": [], "zero": []})
-        for r, p in zip(rows, pred):
+        prior = mesh.prior_rows(rows) if mesh.prior is not None else None
+        acc = by_stream.setdefault(mesh.stream, {"model": [], "zero": [], "prior": []})
+        for i, (r, p) in enumerate(zip(rows, pred)):
             ref = mesh.targets[r].astype(np.float64)
             acc["model"].append(pair_error(p, ref, mesh.mm))
             acc["zero"].append(pair_error(np.zeros_like(ref), ref, mesh.mm))
+            if prior is not None:
+                acc["prior"].append(pair_error(prior[i], ref, mesh.mm))
             if ICT_NAMES[mesh.controls[r]] in BLINKS:
                 c_model, c_ref = blink_closure(mesh, r, p), blink_closure(mesh, r, ref)
                 if c_model is not None:
                     closure["model"].append(c_model)
                     closure["reference"].append(c_ref)
+                    if prior is not None:
+                        closure["prior"].append(blink_closure(mesh, r, prior[i]))
     net.train()
-    out = {s: {"model": summarize(v["model"]), "zero": summarize(v["zero"])}
-           for s, v in by_stream.items()}
-    out["all"] = {"model": summarize([e for v in by_stream.values() for e in v["model"]]),
-                  "zero": summarize([e for v in by_stream.values() for e in v["zero"]])}
+    kinds = ("model", "zero", "prior") if any(v["prior"] for v in by_stream.values()) else \
+        ("model", "zero")
+    out = {s: {k: summarize(v[k]) for k in kinds} for s, v in by_stream.items()}
+    out["all"] = {k: summarize([e for v in by_stream.values() for e in v[k]]) for k in kinds}
     if closure["model"]:
-        out["blink_closure"] = {k: float(np.mean(v)) for k, v in closure.items()}
+        out["blink_closure"] = {k: float(np.mean(v)) for k, v in closure.items() if v}
     return out
+
+
+def beats_prior(metrics: dict) -> bool:
+    """Whether a corrective network's validation beats the prior alone on every stream (MAE
+    and Q95); True when there is no prior to beat."""
+    streams = [s for s, v in metrics.items() if isinstance(v, dict) and "prior" in v
+               and isinstance(v["model"], dict)]
+    return all(metrics[s]["model"]["mae_mm"] <= metrics[s]["prior"]["mae_mm"]
+               and metrics[s]["model"]["q95_mm"] <= metrics[s]["prior"]["q95_mm"]
+               for s in streams)
 
 
 def cosine_lr(progress: float, lr: float, lr_min: float) -> float:
@@ -183,10 +203,14 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
     if not train_set:
         raise DataError(f"{cfg.data}: no training samples for streams {cfg.streams}")
 
+    prior_dim = 3 + len(CONFIDENCE_CHANNELS) if cfg.model == "toporig" else 0
     net_cfg = NetworkConfig(width=cfg.width, global_width=cfg.width, cond_width=cfg.width,
-                            dropout=cfg.dropout)
+                            dropout=cfg.dropout, prior_dim=prior_dim)
     if cfg.init:
         init_net, _ = load_weights(cfg.init, cfg.device)
+        if init_net.cfg.prior_dim != prior_dim:
+            raise DataError(f"{cfg.init}: a {'corrective' if init_net.corrective else 'paper'} "
+                            f"checkpoint cannot start a --model {cfg.model} run")
         net_cfg = init_net.cfg  # the checkpoint's widths win over --width
         cfg.width, cfg.dropout = net_cfg.width, net_cfg.dropout
     net = TopoRigNet(net_cfg).to(cfg.device)
@@ -208,8 +232,9 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
             "controls": manifest["controls"], "data": {"manifest_hash": manifest.get("hashes"),
                                                         "settings": manifest.get("settings")}}
     log = open(out / "log.jsonl", "a", buffering=1) if rank == 0 else None  # line-buffered
-    if log and cfg.init and state["step"] == 0 and val_set:
-        # the starting point is a candidate too: stage 2 keeps it unless it does better
+    if log and (cfg.init or net.corrective) and state["step"] == 0 and val_set:
+        # the starting point is a candidate too (a corrective network's step 0 is the prior
+        # itself): training keeps it unless it does better
         metrics = validate(net, val_set, cfg)
         log.write(json.dumps({"step": 0, "epoch": 0.0, "val": metrics}) + "\n")
         state["best_val_mae"] = metrics["all"]["model"]["mae_mm"]
@@ -254,7 +279,9 @@ def train(cfg: TrainConfig, on_progress=None, on_images=None) -> dict:
             mae = metrics.get("all", {}).get("model", {}).get("mae_mm")
             log.write(json.dumps({"step": step + 1, "epoch": state["epoch"], "val": metrics}) + "\n")
             log.flush()
-            if mae is not None and (state["best_val_mae"] is None or mae < state["best_val_mae"]):
+            better = mae is not None and (state["best_val_mae"] is None
+                                          or mae < state["best_val_mae"])
+            if better and beats_prior(metrics):
                 state["best_val_mae"] = mae
                 save_weights(out / "best.safetensors", net,
                              {**meta, "val": metrics, "step": step + 1, "epoch": state["epoch"],

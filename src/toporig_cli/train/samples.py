@@ -27,6 +27,9 @@ class TrainingMesh:
         lid_vertices: (10, 2) int64 nearest non-eyeball vertex of each (upper, lower) eyelid
         landmark pair (right eye's 5, then the left's), -1 where a landmark is missing.
         stream: "ict" or "transfer"; identity: identity id; mm: mm per normalized unit.
+        prior: (K, V, 3 + C) float16 corrective-network prior channels of every target row
+        (``model.inputs.prior_channels``: the correspondence prior from the sample's own
+        detected landmarks, as ``toporig rig`` computes it), or None for the paper's network.
     """
 
     inputs: MeshInputs
@@ -40,10 +43,23 @@ class TrainingMesh:
     identity: int
     mm: float
     name: str
+    prior: np.ndarray | None = None
 
     @property
     def num_vertices(self) -> int:
         return len(self.inputs.normalized)
+
+    def prior_input(self, rows: np.ndarray, device: str = "cpu") -> torch.Tensor | None:
+        """(B, V, 3 + C) float32 prior channels of target rows ``rows`` (None: no prior)."""
+        if self.prior is None:
+            return None
+        return torch.from_numpy(self.prior[rows].astype(np.float32)).to(device)
+
+    def prior_rows(self, rows: np.ndarray) -> np.ndarray:
+        """(B, V, 3) normalized prior deltas of ``rows`` (the step-0 prediction)."""
+        from toporig_cli.model.network import PRIOR_DELTA_SCALE
+
+        return self.prior[rows, :, :3].astype(np.float64) / PRIOR_DELTA_SCALE
 
     def features(self, landmarks: np.ndarray | None, fourier: bool = True) -> torch.Tensor:
         """(V, 58) features with the given (possibly dropped-out) normalized landmarks."""
@@ -69,8 +85,9 @@ def lid_vertices(sample: Sample) -> np.ndarray:
 
 
 def training_mesh(sample: Sample, control_names: tuple[str, ...],
-                  use_landmarks: bool = True) -> TrainingMesh:
-    """Normalize one built sample exactly as inference normalizes a head."""
+                  use_landmarks: bool = True, prior: bool = False) -> TrainingMesh:
+    """Normalize one built sample exactly as inference normalizes a head; with ``prior`` also
+    compute its correspondence prior (bundled template, the sample's detected landmarks)."""
     faces = sample.faces.astype(np.int64)
     landmarks = sample.landmarks.astype(np.float64) if use_landmarks else None
     inputs = mesh_inputs(sample.vertices.astype(np.float64), faces, landmarks, sample.up,
@@ -83,4 +100,15 @@ def training_mesh(sample: Sample, control_names: tuple[str, ...],
         controls=np.array([ICT_NAMES.index(n) for n in control_names], np.int64),
         supervised=sample.control_mask, faces=faces,
         landmark_vertices=np.unique(lvert).astype(np.int64), stream=sample.stream,
-        identity=sample.identity, mm=sample.mm_scale * inputs.scale, name=sample.id)
+        identity=sample.identity, mm=sample.mm_scale * inputs.scale, name=sample.id,
+        prior=_prior_channels(sample, inputs, faces, control_names) if prior else None)
+
+
+def _prior_channels(sample: Sample, inputs: MeshInputs, faces: np.ndarray,
+                    control_names: tuple[str, ...]) -> np.ndarray:
+    from toporig_cli.model.inputs import prior_channels
+    from toporig_cli.prior.expressions import transfer_expressions
+
+    p = transfer_expressions(sample.vertices.astype(np.float64), faces,
+                             sample.landmarks.astype(np.float64), tuple(control_names))
+    return prior_channels(inputs, p.deltas, p.confidence).numpy().astype(np.float16)

@@ -83,8 +83,9 @@ def stage2_step_loss(net: torch.nn.Module, mesh: TrainingMesh, images: MeshImage
     lmk = mesh.inputs.landmarks
     lmk = drop_landmarks(lmk, rng) if lmk is not None else None
     z = mesh.features(lmk, cfg.fourier).to(cfg.device)
-    pred = net(z, mesh.inputs.adjacency.to(cfg.device), control_vectors(mesh.controls[controls_rows],
-                                                                        cfg.device))
+    pred = net(z, mesh.inputs.adjacency.to(cfg.device),
+               control_vectors(mesh.controls[controls_rows], cfg.device),
+               mesh.prior_input(controls_rows, cfg.device))
     neutral = torch.from_numpy(mesh.inputs.normalized.astype(np.float32)).to(cfg.device)
     edges = torch.from_numpy(mesh.inputs.edges).to(cfg.device)
     faces = torch.from_numpy(mesh.faces).to(cfg.device)
