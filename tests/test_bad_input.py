@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -223,6 +224,72 @@ def test_gltf_node_cycle(tmp_path):
     p, doc = _gltf_doc(tmp_path)
     doc["nodes"][3]["children"] = [0]
     _raises(MeshFormatError, "appears twice", _rewrite(p, doc))
+
+
+# --- what the output cannot represent is refused at load time, by file and field (issue 15) -
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("node, key, value, needle", [
+    (0, "rotation", [NAN, 0, 0, 1], "/nodes/0/rotation/0 is nan"),
+    (1, "translation", [0, NAN, 0], "/nodes/1/translation/1 is nan"),
+    (3, "matrix", [NAN] + [0.0] * 15, "/nodes/3/matrix/0 is nan"),
+    (0, "scale", [INF, 1, 1], "/nodes/0/scale/0 is inf"),
+    (0, "scale", [1e308, 1, 1], "nodes[0].scale"),
+    (0, "rotation", [0, 0, 0, 0], "nodes[0].rotation has length 0"),
+    (3, "matrix", [0.0] * 15 + [1.0], "nodes[3].matrix is degenerate"),
+    (3, "matrix", [1.0] * 16, "nodes[3].matrix is not an affine"),
+])
+def test_gltf_bad_node_transforms(tmp_path, node, key, value, needle):
+    p, doc = _gltf_doc(tmp_path)
+    doc["nodes"][node][key] = value
+    _raises(MeshFormatError, re.escape(needle), _rewrite(p, doc))
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda d: d["accessors"][0].update(componentType="5126"), "accessors[0].componentType"),
+    (lambda d: d["accessors"][2].update(componentType=5121),
+     "TEXCOORD_0 (accessor 2) holds unsigned byte components"),
+    (lambda d: d["accessors"][2].update(componentType=5121, normalized="yes"),
+     "accessors[2].normalized"),
+    (lambda d: d["accessors"][3].update(type="VEC3"), "indices (accessor 3)"),
+    (lambda d: d["accessors"][0].update(max=[INF, 1, 1]), "/accessors/0/max/0 is inf"),
+    (lambda d: d["accessors"][0].update(max=[9.0, 9.0, 9.0]), "declares max"),
+    (lambda d: d["meshes"][0]["primitives"][0]["attributes"].update(COLOR_0=0),
+     "COLOR_0 holds values from"),
+    (lambda d: d["bufferViews"][0].update(byteStride=6), "bufferViews[0].byteStride"),
+    (lambda d: d["accessors"][0].update(byteOffset=2), "accessors[0].byteOffset"),
+])
+def test_gltf_accessor_lies(tmp_path, edit, needle):
+    p, doc = _gltf_doc(tmp_path)
+    edit(doc)
+    _raises(MeshFormatError, re.escape(needle), _rewrite(p, doc))
+
+
+@pytest.mark.parametrize("uri, needle", [(".", "names a folder"), ("sub", "names a folder"),
+                                         ("gone.png", "not found")])
+def test_gltf_image_uri_that_is_no_file(tmp_path, uri, needle):
+    p, doc = _gltf_doc(tmp_path)
+    (tmp_path / "sub").mkdir()
+    doc["images"][0]["uri"] = uri
+    _raises(InputError, needle, _rewrite(p, doc))
+
+
+@pytest.mark.parametrize("depth", [100, 1500, 100_000])
+def test_gltf_deep_nesting(tmp_path, depth):
+    """A RecursionError in the parser (or later, in a copy) must never escape."""
+    p, doc = _gltf_doc(tmp_path)
+    doc["extras"] = "DEEP"
+    p.write_text(json.dumps(doc).replace('"DEEP"', "[" * depth + "]" * depth))
+    _raises(MeshFormatError, "nested", p)
+
+
+def test_gltf_moderate_nesting_is_fine(tmp_path):
+    p, doc = _gltf_doc(tmp_path)
+    doc["extras"] = "DEEP"
+    p.write_text(json.dumps(doc).replace('"DEEP"', '{"a":' * 40 + "1" + "}" * 40))
+    assert load_asset(p).num_triangles
 
 
 # --- OBJ ---------------------------------------------------------------------------------
@@ -484,3 +551,94 @@ def test_damaged_bytes_give_typed_errors(tmp_path, kind):
             load_asset(src)
         except ToporigError:
             pass
+
+
+# --- the whole command: one line, right exit code, nothing left behind ----------------------
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _glb_with(tmp_path: Path, name: str, edit) -> Path:
+    """examples/head.glb with its JSON edited."""
+    data = (EXAMPLES / "head.glb").read_bytes()
+    jlen = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + jlen])
+    edit(doc)
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    rest = data[20 + jlen:]
+    p = tmp_path / name
+    p.write_bytes(struct.pack("<4sII", b"glTF", 2, 20 + len(js) + len(rest))
+                  + struct.pack("<II", len(js), 0x4E4F534A) + js + rest)
+    return p
+
+
+def _need_validator():
+    from toporig_cli.export.validate import ValidatorMissing, find_validator
+
+    try:
+        find_validator()
+    except ValidatorMissing as exc:
+        pytest.skip(str(exc))
+
+
+@pytest.mark.parametrize("case", ["ply_endian", "obj_1e308"])
+def test_console_script_no_numpy_warnings(tmp_path, case):
+    """Bad numbers are refused in one line by the real executable: no RuntimeWarning lines
+    before it, and the reason is the numbers, not "all faces are degenerate"."""
+    if case == "ply_endian":
+        src = make_ply(tmp_path, encoding="binary_little_endian")
+        src.write_bytes(src.read_bytes().replace(b"binary_little_endian", b"binary_big_endian",
+                                                 1))
+        needle = src.name
+    else:
+        src = _obj(tmp_path, TRI_OBJ.replace("v 1 0 0", "v 1e308 0 0"))
+        needle = "beyond float32"
+    proc = _toporig("validate", str(src))
+    assert proc.returncode == 2, proc.stderr
+    _one_line_error(proc, needle)
+    assert "degenerate" not in proc.stderr and "Warning" not in proc.stderr
+
+
+def test_rig_output_failing_the_validator_exits_4(tmp_path, capsys, monkeypatch):
+    """The reader lets a material factor of 2 through, the validator does not: that is our bug,
+    so the output is deleted and the one line names the first validator error."""
+    _need_validator()
+    src = _glb_with(tmp_path, "bright.glb", lambda d: d["materials"][0].setdefault(
+        "pbrMetallicRoughness", {}).update(baseColorFactor=[2, 2, 2, 1]))
+    out = tmp_path / "out" / "rigged.glb"
+    out.parent.mkdir()
+    code, _, err = _main(["rig", str(src), "-o", str(out), "--no-mouth", "--no-gaze",
+                          "--controls", "jawOpen"], capsys, monkeypatch)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 4 and len(lines) == 1, err
+    assert "fails the glTF validator (deleted): VALUE_NOT_IN_RANGE at /materials/0" in lines[0]
+    assert "+2 more, see --verbose" in lines[0]
+    assert list(out.parent.iterdir()) == []
+
+
+def test_batch_summary_one_line_per_head(tmp_path, capsys, monkeypatch):
+    """A folder of good and bad heads: each head is one row at 80 columns, however long its
+    reason; the finished output is kept, the failed ones leave nothing."""
+    _need_validator()
+    heads = tmp_path / "a folder with a rather long name for the summary table"
+    heads.mkdir()
+    shutil.copy(EXAMPLES / "head.glb", heads / "good.glb")
+    (heads / "cut.glb").write_bytes((EXAMPLES / "head.glb").read_bytes()[:5000])
+    _obj(heads, "v 0 0 0\nv 1 0 0\nv 0 1 0\n", "points.obj")
+    _glb_with(heads, "bright.glb", lambda d: d["materials"][0].setdefault(
+        "pbrMetallicRoughness", {}).update(baseColorFactor=[2, 2, 2, 1]))
+    out = tmp_path / "out"
+    from toporig_cli.cli.common import console
+
+    monkeypatch.setattr(console, "width", 80)
+    code, stdout, err = _main(["rig", str(heads), "--out-dir", str(out), "--no-mouth",
+                               "--no-gaze", "--controls", "jawOpen"], capsys, monkeypatch)
+    assert code == 1 and "3 of 4 failed" in err
+    table = stdout[stdout.index("toporig rig"):].splitlines()
+    assert all(len(ln) <= 80 for ln in table), stdout
+    for name in ("good.glb", "cut.glb", "points.obj", "bright.glb"):
+        assert sum(ln.startswith(f"│ {name} ") for ln in table) == 1, stdout
+    assert len(table) == 1 + 3 + 4 + 1, stdout  # title, head rule/names/rule, 4 rows, bottom
+    assert "│ good.glb " in stdout and "ok: 1 targets" in stdout
+    assert sorted(p.name for p in out.iterdir()) == ["good_rigged.glb"]

@@ -289,7 +289,7 @@ def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opt
         results += _pool_run(todo, jobs, init)
     order = {str(p): i for i, p in enumerate(paths)}
     results.sort(key=lambda r: order.get(r["input"], 0))
-    console.print(summary_table(results))
+    console.print(summary_table(results, console.width))
     failed = sum(not r["ok"] for r in results)
     if failed:
         console_err.print(f"[bold red]{failed} of {len(results)} failed[/]", highlight=False)
@@ -337,25 +337,33 @@ def _stop_pool(pool) -> None:
             proc.join(5)
 
 
-def summary_table(results: list[dict]):
-    """The batch summary: one line per head whatever the terminal width (long paths and
-    reasons are cut with an ellipsis; the full reason was printed as the head failed)."""
+def summary_table(results: list[dict], width: int):
+    """The batch summary: one line per head at ``width`` columns. Inputs and outputs show
+    their file names (up to 18 and 20 characters); the status, a success's counts or a failure's
+    reason without the path, is cut with an ellipsis to what is left of the line (the full
+    reason was printed when the head failed)."""
     from rich.table import Table
 
-    table = Table(title="toporig rig")
-    for col in ("input", "output"):
-        table.add_column(col, no_wrap=True, overflow="ellipsis", max_width=24)
-    table.add_column("status", no_wrap=True, overflow="ellipsis", ratio=1, min_width=12)
-    for col in ("targets", "faces", "seconds", "validator"):
-        table.add_column(col, no_wrap=True, overflow="ellipsis", justify="right")
+    rows = []
     for r in results:
+        src, out = Path(r["input"]), Path(r["output"])
         if r["ok"]:
-            table.add_row(r["input"], r["output"], "[green]ok[/]", str(r["targets"]),
-                          str(r["faces"]), f"{r['seconds']:.1f}",
-                          "-" if r["errors"] is None else f"{r['errors']} errors")
+            valid = "" if r["errors"] is None else f", validator {r['errors']} errors"
+            status = (f"[green]ok[/]: {r['targets']} targets, {r['faces']} faces, "
+                      f"{r['seconds']:.1f} s{valid}")
         else:
-            table.add_row(r["input"], r["output"], f"[red]failed[/]: {escape(r['error'])}",
-                          "", "", "", "")
+            reason = r["error"].removeprefix(f"{src}: ").removeprefix(f"{out}: ")
+            status = f"[red]failed[/]: {escape(reason)}"
+        rows.append((escape(src.name), escape(out.name), status))
+    widths = [min(cap, max([len(Path(r[key]).name) for r in results] + [len(key)]))
+              for key, cap in (("input", 18), ("output", 20))]
+    table = Table(title="toporig rig")
+    table.add_column("input", width=widths[0], no_wrap=True, overflow="ellipsis")
+    table.add_column("output", width=widths[1], no_wrap=True, overflow="ellipsis")
+    table.add_column("status", width=max(20, width - 10 - sum(widths)), no_wrap=True,
+                     overflow="ellipsis")  # 10: the borders and padding of three columns
+    for row in rows:
+        table.add_row(*row)
     return table
 
 

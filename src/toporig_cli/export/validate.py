@@ -133,5 +133,4 @@ def reject_output(files: list[str | os.PathLike]) -> ExportError:
     head = lines[0] if lines else "errors reported"
     head = head if len(head) <= 160 else head[:159] + "…"
     more = f" (+{len(lines) - 1} more, see --verbose)" if len(lines) > 1 else ""
-    return ExportError(f"{first}: the output failed the glTF validator and was deleted: "
-                       f"{head}{more}")
+    return ExportError(f"{first}: our output fails the glTF validator (deleted): {head}{more}")
