@@ -185,7 +185,7 @@ def test_missing_eyes_get_inserted_eyeballs(ict_dir: Path):
         assert eye.fused and len(eye.vertices) == 0 and len(eye.extras) == 1
         ball = eye.extras[0]
         assert ball.role == "eyeball" and ball.name == "eyeball" + eye.suffix
-        assert ball.colors.shape == (len(ball.positions), 4)
+        assert ball.uv.shape == (len(ball.positions), 2) and ball.texture[:4] == b"\x89PNG"
         # behind the eye opening: the centre is r behind the iris point along -forward
         assert (eye.iris_center - eye.center) @ lm.forward > 0.9 * eye.radius
         assert 0.9 < eye.radius < 1.6

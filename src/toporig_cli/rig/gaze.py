@@ -3,7 +3,8 @@
 The network never predicts gaze (AU12-AU19). Each eye's layers (sclera, iris, cornea, whatever
 separate components an asset uses) are grouped, a sphere fit gives the rotation centre and
 radius, and each eyeLook control is a rigid rotation of that eye's vertices about the centre.
-An eye fused into the face surface, or missing, gets an inserted eyeball (``insert_eyeball``).
+An eye fused into the face surface, or missing, gets an inserted eyeball fitted behind the skin
+(``rig.eyeball``); an empty socket without eye landmarks is found from the skin's holes.
 
 Dimension letters: V welded vertices, n vertices of one eye, L = 478 landmarks.
 
@@ -16,16 +17,19 @@ eye with corners 33/133 (MediaPipe's "right"), iris 473-477 to the eye with corn
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from toporig_cli.core.asset import Material
 from toporig_cli.core.weld import WeldedMesh
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
-from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes, uv_sphere, vertex_normals
+from toporig_cli.rig.cavity import EYE_LOOPS, Skin, landmark_loop
+from toporig_cli.rig.eyeball import (EYEBALL_RADIUS_PER_EYE_WIDTH, EYEBALL_RADIUS_PER_HOLE_WIDTH,
+                                     eye_holes, fit_backing, fit_eyeball)
+from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes
 
 EYE_LANDMARKS: tuple[dict[str, tuple[int, ...]], ...] = (
     {"iris": (468,), "ring": (469, 470, 471, 472), "corners": (33, 133), "lids": (159, 145)},
@@ -33,21 +37,12 @@ EYE_LANDMARKS: tuple[dict[str, tuple[int, ...]], ...] = (
 )
 NOSE_TIP = 1
 
+log = logging.getLogger(__name__)
+
 DEFAULT_GAZE_MAX_DEG: dict[str, float] = {"up": 25.0, "down": 30.0, "in": 30.0, "out": 35.0}
 """Maximum rotation of each eyeLook control at weight 1, degrees. Human saccade ranges are larger
 (~45-50 deg), but beyond ~30 deg the iris hides under the lids of an unrigged lid, so these keep
 the iris visible; override per direction (``parse_gaze_max_deg``)."""
-
-EYEBALL_RADIUS_PER_EYE_WIDTH = 0.45
-"""Inserted eyeball radius / eye-corner distance. Adults: eyeball radius ~12 mm, palpebral
-fissure ~27-30 mm, so 0.40-0.45 (ICT's own eyes measure 1.50 cm against 68-landmark corners
-2.69 cm apart = 0.56, its corner landmarks sit inside the canthi)."""
-
-SCLERA_COLOR = (0.93, 0.91, 0.88, 1.0)
-IRIS_COLOR = (0.35, 0.25, 0.15, 1.0)
-PUPIL_COLOR = (0.02, 0.02, 0.02, 1.0)
-IRIS_ANGLE_DEG = 33.0  # iris half-angle seen from the eyeball centre (11.7 mm iris, 12 mm ball)
-PUPIL_ANGLE_DEG = 12.0
 
 _NEGLIGIBLE = 1e-9
 
@@ -280,9 +275,14 @@ def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
             nose tip 1).
         source_colors: optional {0 or 1: RGBA} iris colour per ``EYE_LANDMARKS`` entry for
             inserted eyeballs (e.g. sampled from the texture at the iris landmarks).
+    An eye without a separate eyeball gets one inserted and fitted behind the skin
+    (``_inserted_eye``); an eye-sized hole of the skin (``eyeball.eye_holes``) is an eye
+    opening even where no eye landmark landed (an empty socket).
+
     Returns:
-        The eyes found, left first; an eye whose landmarks are all missing is left out.
-        Raises LandmarkError when neither eye has landmarks.
+        The eyes found, left first; an eye with neither landmarks nor a hole, or where no
+        eyeball fits behind the lids, is left out (logged). Raises LandmarkError when no eye
+        is left.
     """
     pts = landmarks.points
     left, up, forward = head_axes(landmarks.up, landmarks.forward)
@@ -295,13 +295,48 @@ def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
     np.maximum.at(hi, labels, mesh.vertices)
     diag = np.linalg.norm(hi - lo, axis=1)
 
+    raw = _landmark_eyes(pts)
+    holes = eye_holes(mesh, left, up, forward, pts[landmarks.valid])
+    raw = _with_holes(raw, holes)
+    if not raw:
+        raise LandmarkError("gaze: no eye landmarks (iris 468-477 or corners 33/133/362/263) "
+                            "and no eye-sized hole in the skin")
+    skin = Skin.of(mesh.vertices, mesh.faces, up, forward) if len(mesh.faces) else None
+
+    eyes = []
+    for k, p, opening, width, rim in raw:
+        eye_skin = None
+        if skin is not None:
+            loops = [landmark_loop(pts, EYE_LOOPS[k])] if k is not None else []
+            eye_skin = skin.with_openings(loops + [rim])
+        eye = None
+        if tree is not None and p is not None:
+            eye = _eye_from_components(mesh, tree, labels, diag, p, width, forward, up,
+                                       eye_skin)
+        if eye is None:
+            color = (source_colors or {}).get(k) if k is not None else None
+            eye = _inserted_eye(eye_skin, p, opening, width, rim, up, forward, color)
+        if eye is None:
+            log.warning("gaze: no eyeball fits behind the lids near %s: none inserted",
+                        np.round(opening, 3).tolist())
+            continue
+        eyes.append(eye)
+    if not eyes:
+        raise LandmarkError("gaze: no eyeball fits behind the lids of either eye "
+                            "(closed lids or a shallow socket): none inserted")
+    _assign_sides(eyes, pts, left)
+    return sorted(eyes, key=lambda e: e.side != "left")
+
+
+def _landmark_eyes(pts: np.ndarray) -> list[tuple]:
+    """(entry, iris point or None, opening centre, eye width, rim) per eye with landmarks."""
     raw = []
     for k, spec in enumerate(EYE_LANDMARKS):
         iris = _valid(pts, spec["iris"])
         ring = _valid(pts, spec["ring"])
         corners = pts[list(spec["corners"])]
         contour = _valid(pts, spec["corners"] + spec["lids"])
-        p = iris[0] if len(iris) else (ring.mean(0) if len(ring) else None)
+        p = iris[0] if len(iris) else (ring.mean(0) if len(ring) >= 2 else None)
         if np.isfinite(corners).all():
             width = float(np.linalg.norm(corners[0] - corners[1]))
         elif len(ring) >= 2:
@@ -311,26 +346,28 @@ def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
         if p is None and len(contour) == 0 or not np.isfinite(width) or width <= 0:
             continue
         opening = contour.mean(0) if len(contour) else p
-        raw.append((k, p, opening, width))
-    if not raw:
-        raise LandmarkError("gaze: no eye landmarks (iris 468-477 or corners 33/133/362/263)")
+        raw.append((k, p, opening, width, np.zeros((0, 3))))
+    return raw
 
-    eyes = []
-    for k, p, opening, width in raw:
-        eye = None
-        if tree is not None and p is not None:
-            eye = _eye_from_components(mesh, tree, labels, diag, p, width, forward, up)
-        if eye is None:
-            color = (source_colors or {}).get(k)
-            eye = _inserted_eye(p, opening, width, up, forward, color)
-        eyes.append(eye)
-    _assign_sides(eyes, pts, left)
-    return sorted(eyes, key=lambda e: e.side != "left")
+
+def _with_holes(raw: list[tuple], holes: list[tuple]) -> list[tuple]:
+    """Attach each eye-sized hole of the skin (its rim loop) to the landmark eye it belongs to
+    (the eye's opening within a hole width of the hole's centre), or add it as an eye of its
+    own."""
+    out = list(raw)
+    for centre, loop, width in holes:
+        near = [i for i, e in enumerate(out) if np.linalg.norm(e[2] - centre) < width]
+        if near:
+            i = near[0]
+            out[i] = out[i][:4] + (loop,)
+        else:
+            out.append((None, None, centre, width, loop))
+    return out
 
 
 def _eye_from_components(mesh: WeldedMesh, tree: cKDTree, labels: np.ndarray, diag: np.ndarray,
-                         p: np.ndarray, width: float, forward: np.ndarray, up: np.ndarray
-                         ) -> Eye | None:
+                         p: np.ndarray, width: float, forward: np.ndarray, up: np.ndarray,
+                         skin: Skin | None) -> Eye | None:
     near = np.asarray(tree.query_ball_point(p, 0.9 * width), dtype=np.int64)
     if len(near) == 0:
         return None
@@ -378,10 +415,11 @@ def _eye_from_components(mesh: WeldedMesh, tree: cKDTree, labels: np.ndarray, di
               radius=radius, iris_center=p.copy(), fused=False, fit_rms=rms)
     dirs = mesh.vertices[ids] - center
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    if (dirs @ u).min() > -0.2:  # only the front of the eye exists: back it with a sclera
-        backing = eyeball_mesh(center, 0.97 * radius, u, up, SCLERA_COLOR, iris=False)
-        backing.role, backing.name = "sclera_backing", "sclera_backing"
-        eye.extras.append(backing)
+    if (dirs @ u).min() > -0.2 and skin is not None:
+        # only the front of the eye exists: back it with a sclera, hidden behind the front
+        backing = fit_backing(skin, center, radius, u, up)
+        if backing is not None:
+            eye.extras.append(backing)
     return eye
 
 
@@ -417,61 +455,32 @@ def _assign_sides(eyes: list[Eye], pts: np.ndarray, left: np.ndarray) -> None:
             extra.name = f"{extra.role}{e.suffix}"
 
 
-# ---------------------------------------------------------------------------------------------
-# Inserted eyeballs.
+def _inserted_eye(skin: Skin | None, p: np.ndarray | None, opening: np.ndarray, width: float,
+                  rim: np.ndarray, up: np.ndarray, forward: np.ndarray, color: tuple | None
+                  ) -> Eye | None:
+    """An inserted eyeball fitted behind the skin (``eyeball.fit_eyeball``), or None.
 
-
-def eyeball_mesh(center: np.ndarray, radius: float, view: np.ndarray, up: np.ndarray,
-                 iris_color: tuple = IRIS_COLOR, iris: bool = True,
-                 sclera_color: tuple = SCLERA_COLOR, n_lat: int = 24, n_lon: int = 32
-                 ) -> ExtraPrimitive:
-    """A UV-sphere eyeball (N = (n_lat - 1) n_lon + 2) whose pole looks along ``view``, with
-    vertex colours: sclera, an iris cap of half-angle ``IRIS_ANGLE_DEG`` and a pupil."""
-    unit, tris = uv_sphere(n_lat, n_lon)
-    w = np.asarray(view, float) / np.linalg.norm(view)
-    x = np.cross(up, w)
-    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-9 else np.cross([1.0, 0, 0], w)
-    y = np.cross(w, x)
-    pos = np.asarray(center, float) + radius * unit @ np.stack([x, y, w])
-    colors = np.tile(np.asarray(sclera_color, float), (len(unit), 1))
-    if iris:
-        polar = np.degrees(np.arccos(np.clip(unit[:, 2], -1, 1)))
-        colors[polar <= IRIS_ANGLE_DEG] = iris_color
-        colors[polar <= PUPIL_ANGLE_DEG] = PUPIL_COLOR
-    return ExtraPrimitive(name="eyeball", role="eyeball", positions=pos, triangles=tris,
-                          normals=vertex_normals(pos, tris), colors=colors,
-                          material=Material(name="eyeball", base_color=tuple(sclera_color)))
-
-
-def insert_eyeball(iris_point: np.ndarray | None, opening: np.ndarray, eye_width: float,
-                   up: np.ndarray, forward: np.ndarray,
-                   iris_color: tuple[float, float, float, float] | None = None
-                   ) -> tuple[ExtraPrimitive, np.ndarray, float]:
-    """A new eyeball behind an eye opening, for an eye fused into the face or missing.
-
-    Radius r = ``EYEBALL_RADIUS_PER_EYE_WIDTH`` x eye-corner distance. With an iris landmark
-    on the surface p, the centre is p - 1.01 r forward (the ball's front just behind the fused
-    surface); without one it is the lid-contour centre minus 0.9 r forward (the cornea sits a
-    little in front of the lid margins). The face surface is not changed: where a fused eye
-    surface stays in front of the ball, the caller has to hide it to see the rotation.
-
-    Returns the eyeball part, its centre (3,) and radius.
-    """
-    _, u_axis, f = head_axes(up, forward)
-    r = EYEBALL_RADIUS_PER_EYE_WIDTH * float(eye_width)
-    if iris_point is not None:
-        center = np.asarray(iris_point, float) - 1.01 * r * f
+    With an iris point (on a fused surface) the ball's front goes just behind it; else, in an
+    empty socket (a hole's ``rim`` (M, 3)), at the hole's centre, as large as fits (radius from
+    the hole's width, the iris and lid landmarks having fallen in); else at the lid-contour
+    centre (the cornea a little in front of the lid margins)."""
+    left, _, _ = head_axes(up, forward)
+    if p is not None:
+        fit = fit_eyeball(skin, p, EYEBALL_RADIUS_PER_EYE_WIDTH * width, up, forward,
+                          front_offset=-0.01, iris_color=color)
+    elif len(rim):
+        hole_width = float(np.ptp(rim @ left))
+        fit = fit_eyeball(skin, rim.mean(0), EYEBALL_RADIUS_PER_HOLE_WIDTH * hole_width, up,
+                          forward, front_offset=0.0, fill_hole=True, iris_color=color)
     else:
-        center = np.asarray(opening, float) - 0.9 * r * f
-    part = eyeball_mesh(center, r, f, u_axis, iris_color or IRIS_COLOR)
-    return part, center, r
-
-
-def _inserted_eye(p: np.ndarray | None, opening: np.ndarray, width: float, up: np.ndarray,
-                  forward: np.ndarray, color: tuple | None) -> Eye:
-    part, center, r = insert_eyeball(p, opening, width, up, forward, color)
+        fit = fit_eyeball(skin, opening, EYEBALL_RADIUS_PER_EYE_WIDTH * width, up, forward,
+                          front_offset=0.1, iris_color=color)
+    if fit is None:
+        return None
+    part, center, r = fit
+    _, _, f = head_axes(up, forward)
     return Eye(side="", vertices=np.zeros(0, np.int64), components=(), center=center, radius=r,
-               iris_center=center + r * forward, fused=True, fit_rms=0.0, extras=[part])
+               iris_center=center + r * f, fused=True, fit_rms=0.0, extras=[part])
 
 
 def source_iris_colors(shading: dict, faces: np.ndarray, landmarks: LandmarkSet

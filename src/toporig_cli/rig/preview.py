@@ -11,11 +11,13 @@ label).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from toporig_cli.landmarks.render import (DEFAULT_BASE_COLOR, RayTarget, frame_mesh, render,
                                           render_heatmap_colors)
+from toporig_cli.rig.cavity import EYE_LOOPS, INNER_LIP_LOOP, landmark_loop
 
 CELL = 200
 COLUMNS = 8
@@ -97,8 +99,7 @@ def combined_mesh(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
         vs.append(np.asarray(x.positions, np.float64))
         fs.append(np.asarray(x.triangles) + off)
         ds.append(x.deltas if x.deltas is not None else np.zeros((k, len(x.positions), 3)))
-        cs.append(np.asarray(x.colors, np.float64) if x.colors is not None
-                  else np.tile(np.asarray(x.base_color, np.float64), (len(x.positions), 1)))
+        cs.append(_part_colors(x))
         off += len(x.positions)
     uv = None
     if corner_uv is not None:
@@ -106,6 +107,21 @@ def combined_mesh(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
         uv = np.concatenate([corner_uv, np.full((extra_f, 3, 2), np.nan)])
     return (np.concatenate(vs), np.concatenate(fs), np.concatenate(ds, axis=1),
             np.concatenate(cs), uv)
+
+
+def _part_colors(x) -> np.ndarray:
+    """(N, 4) RGBA per vertex of an added part: its vertex colours, else its texture sampled at
+    the vertices' uv (the renderer takes one texture, the head's), else its base colour."""
+    from toporig_cli.landmarks.pipeline import decode_image
+    from toporig_cli.landmarks.render import sample_texture
+
+    if x.colors is not None:
+        return np.asarray(x.colors, np.float64)
+    image = decode_image(x.texture) if x.texture is not None and x.uv is not None else None
+    if image is not None:
+        uv = np.c_[x.uv[:, 0], 1.0 - x.uv[:, 1]]  # glTF (v down) -> v up
+        return np.c_[sample_texture(image, uv)[:, :3], np.ones(len(uv))]
+    return np.tile(np.asarray(x.base_color, np.float64), (len(x.positions), 1))
 
 
 def rig_contact_sheet(mesh, result, landmarks, shading: dict | None = None,
@@ -126,8 +142,6 @@ def rig_contact_sheet(mesh, result, landmarks, shading: dict | None = None,
 
 
 def _subset(extra, sel: list[int]):
-    from dataclasses import replace
-
     return replace(extra, deltas=None if extra.deltas is None else extra.deltas[sel])
 
 
@@ -194,3 +208,47 @@ def glb_contact_sheet(path, names: Sequence[str] | None = None, heatmap: bool = 
                          vertex_colors=shading.get("vertex_colors"), uv=uv,
                          texture=shading.get("texture") if uv is not None else None,
                          heatmap=heatmap, title=str(getattr(path, "name", path)))
+
+
+def opening_mask(camera, points: np.ndarray, extra_loops: Sequence[np.ndarray] = ()
+                 ) -> np.ndarray:
+    """(H, W) bool: the pixels inside the projected inner-lip and lid-margin loops of the (L, 3)
+    landmark ``points`` (a loop with a missing point is left out), and inside any (M, 3) world
+    ``extra_loops`` (e.g. the rims of holes)."""
+    import cv2
+
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    loops = [landmark_loop(points, ids) for ids in (INNER_LIP_LOOP,) + EYE_LOOPS]
+    for p in loops + [np.asarray(q, np.float64) for q in extra_loops]:
+        if len(p) < 3:
+            continue
+        uv = camera.project(p)
+        if np.isfinite(uv).all():
+            cv2.fillPoly(mask, [np.round(uv - 0.5).astype(np.int32)], 1)
+    return mask.astype(bool)
+
+
+def neutral_difference(vertices: np.ndarray, faces: np.ndarray, extras: Sequence,
+                       landmarks, *, size: int = 512, vertex_colors: np.ndarray | None = None,
+                       yaw_deg: float = 0.0, pitch_deg: float = 0.0,
+                       extra_loops: Sequence[np.ndarray] = ()) -> dict:
+    """Render the neutral head with and without the added parts (front camera framed on the
+    landmarks, as the contact sheet does) and count the pixels that differ.
+
+    Returns {"differ": pixels that differ, "outside": those outside the eye and mouth openings
+    (``opening_mask``), "opening": pixels inside the openings, "mask": (H, W) bool of the
+    differing pixels outside}."""
+    v0 = np.asarray(vertices, np.float64)
+    focus = landmarks.points[landmarks.valid]
+    cam = frame_mesh(v0, landmarks.up, landmarks.forward, yaw_deg, width=size, height=size,
+                     margin=1.15, focus=focus, pitch_deg=pitch_deg)
+    zero = np.zeros((0, len(v0), 3))
+    still = [replace(x, deltas=None) for x in extras]
+    v, f, _, col, _ = combined_mesh(v0, faces, zero, still, vertex_colors)
+    bare = render(None, None, cam, target=RayTarget(v0, faces), vertex_colors=col[:len(v0)]).rgb
+    full = render(None, None, cam, target=RayTarget(v, f), vertex_colors=col).rgb
+    differ = (bare != full).any(2)
+    inside = opening_mask(cam, landmarks.points, extra_loops)
+    outside = differ & ~inside
+    return {"differ": int(differ.sum()), "outside": int(outside.sum()),
+            "opening": int(inside.sum()), "mask": outside}

@@ -20,15 +20,22 @@ the occlusal plane at the inner-lip midpoint's height.
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from toporig_cli.core.asset import Material
-from toporig_cli.errors import LandmarkError
 from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.core.weld import WeldedMesh
+from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
+from toporig_cli.rig.cavity import INNER_LIP_LOOP, Skin, landmark_loop, mouth_hole
+from toporig_cli.rig.mouth_fit import JawPose, fit_mouth
 from toporig_cli.rig.targets import ExtraPrimitive
+
+log = logging.getLogger(__name__)
 
 # MediaPipe indices used to place the mouth.
 LIP_CORNERS_OUTER = (61, 291)
@@ -300,7 +307,9 @@ def _dentition(frame: MouthFrame, upper: bool, half_width: float, depth: float, 
 
 
 def build_inner_mouth(landmarks: LandmarkSet, up: np.ndarray | None = None,
-                      forward: np.ndarray | None = None, scale: float = 1.0
+                      forward: np.ndarray | None = None, scale: float = 1.0, *,
+                      skin: WeldedMesh | None = None,
+                      jaw_poses: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] = ()
                       ) -> list[ExtraPrimitive]:
     """Procedural inner mouth behind the lips: bag, upper/lower teeth and gums, tongue.
 
@@ -309,9 +318,14 @@ def build_inner_mouth(landmarks: LandmarkSet, up: np.ndarray | None = None,
             jaw pairs 58/288, 172/397, 132/361 where present).
         up, forward: (3,) head axes (default: the landmark set's).
         scale: multiplier on the landmark-derived size (1 = the proportions in the module doc).
+        skin: the welded head the landmarks are anchored on; when given, the parts are fitted
+            behind it (``rig.mouth_fit``): only the opening between the lips may show them.
+        jaw_poses: (skin deltas (V, 3), jaw rotation (3, 3), translation (3,)) of each jaw
+            control at weight 1, checked too (needs ``skin``).
     Returns:
         Six ExtraPrimitives in world space: mouth_bag, gums_upper, teeth_upper, gums_lower,
-        teeth_lower, tongue. Raises LandmarkError when the lips were not found.
+        teeth_lower, tongue (the bag may be trimmed, or gone when all of it would show).
+        Raises LandmarkError when the lips were not found, or when nothing fits behind them.
     """
     fr = mouth_frame(landmarks, up, forward)
     W = fr.width * float(scale)
@@ -373,7 +387,39 @@ def build_inner_mouth(landmarks: LandmarkSet, up: np.ndarray | None = None,
         parts.append(_part(f"gums_{jaw}", f"gums_{jaw}", world(gpos), gtris, GUM_COLOR, w))
         parts.append(_part(f"teeth_{jaw}", f"teeth_{jaw}", world(tpos), ttris, TEETH_COLOR, w))
     parts.append(_part("tongue", "tongue", world(tongue), stris, TONGUE_COLOR, 1.0))
-    return parts
+    if skin is None:
+        return parts
+    return _fitted(parts, fr, landmarks, skin, jaw_poses)
+
+
+def _fitted(parts: list[ExtraPrimitive], fr: MouthFrame, landmarks: LandmarkSet,
+            mesh: WeldedMesh, jaw_poses: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]
+            ) -> list[ExtraPrimitive]:
+    """``mouth_fit.fit_mouth`` against the skin at neutral and at each jaw pose; the openings
+    are the inner-lip loop (landmarks, moved with the skin) and the rim of a hole between the
+    lips where the surface has one."""
+    from toporig_cli.landmarks.schema import evaluate_anchors
+
+    loop = list(INNER_LIP_LOOP)
+    face, bary = landmarks.face[loop], landmarks.bary[loop]
+    rim = mouth_hole(mesh.vertices, mesh.faces, mesh.components, fr.origin, fr.width, fr.left,
+                     fr.up)
+
+    def skin_at(delta: np.ndarray | None) -> Skin:
+        if delta is None:
+            return Skin.of(mesh.vertices, mesh.faces, fr.up, fr.forward,
+                           [landmark_loop(landmarks.points, INNER_LIP_LOOP), mesh.vertices[rim]])
+        v = mesh.vertices + delta
+        lips = evaluate_anchors(v, mesh.faces, face, bary) if (face >= 0).all() else []
+        return Skin.of(v, mesh.faces, fr.up, fr.forward, [lips, v[rim]])
+
+    poses = [JawPose(skin_at(np.asarray(d, float)), np.asarray(r, float), np.asarray(t, float))
+             for d, r, t in jaw_poses]
+    fit = fit_mouth(parts, skin_at(None), poses, fr.origin, fr.forward, fr.width)
+    if not fit.parts:
+        raise LandmarkError(f"inner mouth: {fit.note}")
+    log.info("inner mouth: %s", fit.note)
+    return fit.parts
 
 
 def _open_cap(pos: np.ndarray, tris: np.ndarray, keep: np.ndarray):
