@@ -368,8 +368,11 @@ def summary_table(results: list[dict], width: int):
 
 
 def _report(res: dict) -> None:
+    """One unwrapped line per finished head, as it finishes (the full reason of a failure)."""
     if res["ok"]:
-        console_err.print(f"ok  {res['input']} -> {res['output']} ({res['seconds']:.1f}s)",
-                          highlight=False)
+        console_err.print(f"ok  {escape(res['input'])} -> {escape(res['output'])} "
+                          f"({res['seconds']:.1f}s)", highlight=False, soft_wrap=True)
     else:
-        console_err.print(f"[red]failed[/] {res['input']}: {res['error']}", highlight=False)
+        error = res["error"] if res["error"].startswith(res["input"]) else \
+            f"{res['input']}: {res['error']}"
+        console_err.print(f"[red]failed[/] {escape(error)}", highlight=False, soft_wrap=True)
