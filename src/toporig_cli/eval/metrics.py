@@ -93,3 +93,32 @@ def fraction_of(method: dict[str, float], zero: dict[str, float]) -> dict[str, f
         return float(a / b) if b and np.isfinite(b) and np.isfinite(a) else float("nan")
     return {"mae_frac": frac(method["mae_mm"], zero["mae_mm"]),
             "q95_frac": frac(method["q95_mm"], zero["q95_mm"])}
+
+
+FOLD_FACE_SHARE = 0.005
+"""A target is folded/torn when more than this share of its moving faces flips..."""
+TEAR_STRETCH = 3.0
+"""...or any edge of a moving face stretches past this factor."""
+
+
+def folded_or_torn(vertices: np.ndarray, faces: np.ndarray, delta: np.ndarray,
+                   scale_mm: float, mask_mm: float = MASK_MM) -> bool:
+    """Whether one target (V, 3) folds or tears the neutral (V, 3) / (F, 3): more than
+    ``FOLD_FACE_SHARE`` of the moving faces (any corner moves > ``mask_mm``) turn their normal
+    past 90 deg, or an edge of a moving face grows past ``TEAR_STRETCH`` x its neutral length."""
+    moving = (np.linalg.norm(delta, axis=1) * scale_mm > mask_mm)[faces].any(1)
+    if not moving.any():
+        return False
+    f = faces[moving]
+    v0 = np.asarray(vertices, np.float64)
+    v1 = v0 + delta
+
+    def normals(v: np.ndarray) -> np.ndarray:
+        return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+    flipped = np.einsum("fc,fc->f", normals(v0), normals(v1)) < 0
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    l0 = np.linalg.norm(v0[e[:, 0]] - v0[e[:, 1]], axis=1)
+    l1 = np.linalg.norm(v1[e[:, 0]] - v1[e[:, 1]], axis=1)
+    stretched = (l1 > TEAR_STRETCH * np.maximum(l0, 1e-12)) & (l0 > 0)
+    return bool(flipped.mean() > FOLD_FACE_SHARE or stretched.any())

@@ -24,8 +24,8 @@ import numpy as np
 from toporig_cli.data.dataset import DataDir, Sample
 from toporig_cli.errors import DataError, ToporigError
 from toporig_cli.eval.baselines import Head, Method
-from toporig_cli.eval.metrics import (MASK_MM, MOVING_MASK_MM, PairError, fraction_of,
-                                      pair_errors, summarize, vertex_error_mm)
+from toporig_cli.eval.metrics import (MASK_MM, MOVING_MASK_MM, PairError, folded_or_torn,
+                                      fraction_of, pair_errors, summarize, vertex_error_mm)
 
 MASKS_MM: tuple[float, ...] = (MASK_MM, MOVING_MASK_MM)
 MASK_KEYS: tuple[str, ...] = ("mask_0.01mm", "mask_1mm")
@@ -45,6 +45,7 @@ class PairRecord:
     stream: str
     control: str
     errors: tuple[PairError, ...]
+    torn: bool = False  # the predicted target folds or tears the mesh (``folded_or_torn``)
 
 
 @dataclass
@@ -119,7 +120,9 @@ def score_sample(sample: Sample, controls: tuple[str, ...], method: str, pred: n
     for k in np.flatnonzero(sample.control_mask):
         ref = sample.deltas[k].astype(np.float64)
         out.append(PairRecord(method, sample.id, sample.identity, sample.stream, controls[k],
-                              pair_errors(pred[k], ref, sample.mm_scale, masks_mm)))
+                              pair_errors(pred[k], ref, sample.mm_scale, masks_mm),
+                              folded_or_torn(sample.vertices, sample.faces, pred[k],
+                                             sample.mm_scale)))
     return out
 
 
@@ -182,7 +185,8 @@ def _key(r: PairRecord) -> tuple[str, str]:
 
 
 def summary(run: EvalRun) -> dict:
-    """{"methods": {method: {stream: {mask_key: {mae_mm, q95_mm, pairs, mae_frac, q95_frac}}},
+    """{"methods": {method: {stream: {mask_key: {mae_mm, q95_mm, pairs, mae_frac, q95_frac},
+    "torn_share": share of pairs whose target folds or tears}}},
     "seconds_per_head": {method: {stream: mean s}}, "per_control": [...rows], "failures": [...]}.
 
     Fractions compare with zero displacement on exactly the pairs the method was scored on.
@@ -205,6 +209,8 @@ def summary(run: EvalRun) -> dict:
                 s = summarize([r.errors[j] for r in sel])
                 z = summarize([r.errors[j] for r in zsel])
                 res[stream][mk] = {**s, **fraction_of(s, z)}
+            res[stream]["torn_share"] = float(np.mean([r.torn for r in sel])) if sel else \
+                float("nan")
         out["methods"][m] = res
         secs = run.seconds.get(m, [])
         out["seconds_per_head"][m] = {

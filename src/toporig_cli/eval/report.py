@@ -30,7 +30,9 @@ PROTOCOL_TEXT = (
     "x, y, z of the masked vertices), Q95 is the 95th percentile of per-vertex Euclidean error; "
     "both are averaged with equal weight over identity-control pairs (controls supervised in "
     "the sample only). 'x zero' = the method's value divided by zero displacement's on the same "
-    "pairs. Seconds per head: prediction only (landmarks from the data set; model and ICT "
+    "pairs. 'folded/torn' = share of the method's targets that fold (more than 0.5% of the "
+    "faces that move turn their normal past 90 deg) or tear (an edge of a moving face stretches "
+    "past 3x). Seconds per head: prediction only (landmarks from the data set; model and ICT "
     "loading excluded).")
 
 
@@ -39,7 +41,8 @@ def _f(x: float, digits: int = 3) -> str:
 
 
 HEADER = ("method", "stream", "MAE mm", "Q95 mm", "MAE x zero", "Q95 x zero",
-          "MAE >1mm", "Q95 >1mm", "MAE x zero >1mm", "Q95 x zero >1mm", "pairs", "s/head")
+          "MAE >1mm", "Q95 >1mm", "MAE x zero >1mm", "Q95 x zero >1mm", "folded/torn", "pairs",
+          "s/head")
 
 
 def table_rows(summ: dict) -> list[tuple[str, ...]]:
@@ -52,13 +55,14 @@ def table_rows(summ: dict) -> list[tuple[str, ...]]:
                 continue
             rows.append((m, stream, _f(a["mae_mm"]), _f(a["q95_mm"]), _f(a["mae_frac"], 2),
                          _f(a["q95_frac"], 2), _f(b["mae_mm"]), _f(b["q95_mm"]),
-                         _f(b["mae_frac"], 2), _f(b["q95_frac"], 2), str(a["pairs"]),
+                         _f(b["mae_frac"], 2), _f(b["q95_frac"], 2),
+                         _f(res[stream].get("torn_share", float("nan")), 3), str(a["pairs"]),
                          _f(summ["seconds_per_head"].get(m, {}).get(stream), 2)))
     return rows
 
 
 SHORT_HEADER = ("method", "stream", "MAE", "Q95", "MAE/0", "Q95/0", "MAE>1", "Q95>1",
-                "MAE/0>1", "Q95/0>1", "pairs", "s/head")
+                "MAE/0>1", "Q95/0>1", "torn", "pairs", "s/head")
 
 
 def rich_table(summ: dict, title: str = "TopoRig evaluation (240 mm heads)"):
@@ -68,7 +72,8 @@ def rich_table(summ: dict, title: str = "TopoRig evaluation (240 mm heads)"):
 
     t = Table(title=title, show_lines=False, padding=(0, 1),
               caption="mm at 240 mm head height; /0 = fraction of zero displacement's; "
-                      ">1 = reference displacement > 1 mm")
+                      ">1 = reference displacement > 1 mm; torn = share of targets that fold "
+                      "(> 0.5% of moving faces flip) or tear (an edge stretches past 3x)")
     for i, h in enumerate(SHORT_HEADER):
         t.add_column(h, justify="left" if i < 2 else "right", no_wrap=True)
     last = None

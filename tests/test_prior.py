@@ -1,0 +1,172 @@
+"""The correspondence prior (``prior.expressions``) and the corrective network on top of it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fitting_cases import (part_ids, random_similarity, reference_deltas, region_mesh, remesh,
+                           score)
+from synthetic_data import write_synthetic_dataset
+from toporig_cli import controls
+from toporig_cli.core.weld import weld
+from toporig_cli.io import load_asset
+from toporig_cli.model.inputs import mesh_inputs
+from toporig_cli.model.network import NetworkConfig, TopoRigNet
+from toporig_cli.prior.expressions import CONFIDENCE_CHANNELS, transfer_expressions
+from toporig_cli.prior.template import Template, bundled_template, bundled_template_path
+from toporig_cli.rig.predict import correct_prior
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "head.glb"
+CONTROLS = ("jawOpen", "eyeBlink_L", "mouthSmile_R", "browInnerUp_L")
+
+PRIOR_MAE_BOUND_MM = 0.12
+"""Prior on a remeshed random ICT identity (5 mm edges, MediaPipe landmarks detected on it):
+mean over the 45 controls of the per-control MAE at 240 mm head height (> 0.01 mm mask).
+Measured 0.053 mm (Q95 0.21, zero 0.90); the App. A fit-and-transfer bound on the same kind of
+case is 0.15 mm with exact landmarks."""
+PRIOR_VS_ZERO = 0.15
+
+
+@pytest.fixture(scope="module")
+def example():
+    """The example head welded, with its detected landmarks (through ``rig_asset``'s path)."""
+    from toporig_cli.landmarks.pipeline import detect_asset_landmarks
+
+    asset = load_asset(EXAMPLE)
+    mesh = weld(asset)
+    return mesh, detect_asset_landmarks(asset, mesh).landmarks
+
+
+def test_bundled_template_is_a_valid_template() -> None:
+    t = bundled_template()
+    assert bundled_template_path().is_file()
+    assert t.deltas.shape == (controls.NUM_CONTROLS, len(t.vertices), 3)
+    assert np.isfinite(t.landmarks).all(1).sum() >= 400
+    jaw = np.linalg.norm(t.deltas[controls.ICT_NAMES.index("jawOpen")], axis=1)
+    assert 2.0 < jaw.max() < 6.0  # centimetres: ICT's jaw opens ~4 cm at the chin
+
+
+def test_template_file_roundtrip_and_rejects_garbage(tmp_path) -> None:
+    from toporig_cli.errors import WeightsError
+
+    t = bundled_template()
+    path = tmp_path / "t.safetensors"
+    t.save(path)
+    back = Template.load(path)
+    np.testing.assert_array_equal(back.faces, t.faces)
+    np.testing.assert_allclose(back.deltas, t.deltas, atol=2e-3)
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}garbage")
+    with pytest.raises(WeightsError):
+        Template.load(bad)
+
+
+def test_prior_is_permutation_equivariant(example) -> None:
+    """Shuffling the head's vertex order shuffles the prior the same way."""
+    mesh, lm = example
+    rng = np.random.default_rng(3)
+    perm = rng.permutation(len(mesh.vertices))
+    inv = np.argsort(perm)
+    a = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
+    b = transfer_expressions(mesh.vertices[perm], inv[mesh.faces], lm.points, CONTROLS)
+    np.testing.assert_allclose(b.deltas, a.deltas[:, perm], atol=1e-6)
+    np.testing.assert_allclose(b.confidence, a.confidence[perm], atol=1e-6)
+    assert a.confidence.shape == (len(mesh.vertices), len(CONFIDENCE_CHANNELS))
+
+
+def test_prior_moves_the_right_parts(example) -> None:
+    """jawOpen moves the chin down and leaves the forehead; a left blink moves the subject's
+    left upper lid down and not the right one."""
+    mesh, lm = example
+    p = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
+    up = lm.up
+    scale = 240.0 / lm.head_height
+    chin = np.argmin(np.linalg.norm(mesh.vertices - lm.points[152], axis=1))
+    brow = np.argmin(np.linalg.norm(mesh.vertices - lm.points[10], axis=1))
+    assert p.deltas[0][chin] @ up * scale < -5.0  # mm
+    assert np.linalg.norm(p.deltas[0][brow]) * scale < 0.5
+
+    def lid_drop_mm(landmark: int) -> float:
+        """Largest downward motion of the eyeBlink_L target within 4 mm of a lid landmark."""
+        near = np.linalg.norm(mesh.vertices - lm.points[landmark], axis=1) * scale < 4.0
+        return float(-(p.deltas[1][near] @ up).min() * scale)
+
+    assert lid_drop_mm(386) > 2.0  # MediaPipe 386: the subject's left upper lid
+    assert lid_drop_mm(159) < 0.5
+
+
+def test_untrained_corrective_network_is_exactly_the_prior(example) -> None:
+    mesh, lm = example
+    p = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
+    torch.manual_seed(0)
+    net = TopoRigNet(NetworkConfig(width=16, global_width=16, cond_width=16,
+                                   prior_dim=3 + len(CONFIDENCE_CHANNELS))).eval()
+    assert net.residual_is_zero()
+    inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
+    out = correct_prior(net, inputs, p.deltas, p.confidence, CONTROLS)
+    np.testing.assert_array_equal(out, p.deltas)
+    # the network path itself (a residual head that is zero but not skipped) agrees too
+    torch.nn.init.normal_(net.displacement[-1].weight, std=1e-30)
+    slow = correct_prior(net, inputs, p.deltas, p.confidence, CONTROLS)
+    np.testing.assert_allclose(slow, p.deltas, atol=1e-6 * np.abs(p.deltas).max())
+
+
+def test_bundled_toporig_weights_are_corrective() -> None:
+    from toporig_cli.model.checkpoint import bundled_weights, load_weights
+
+    net, meta = load_weights(bundled_weights("toporig"))
+    assert net.corrective
+    paper, _ = load_weights(bundled_weights("paper"))
+    assert not paper.corrective
+
+
+def test_prior_error_on_a_remeshed_ict_identity(ict_dir) -> None:
+    """Known answer: a remeshed random ICT identity in a random frame, landmarks detected by
+    MediaPipe on the remeshed mesh (as `toporig rig` does)."""
+    pytest.importorskip("mediapipe")
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.landmarks import detect_landmarks
+
+    ict = load_ict(ict_dir)
+    rng = np.random.default_rng(11)
+    v, f, ids = region_mesh(ict, rng.normal(size=20))
+    rv, rf = remesh(v, f, 0.5, iterations=4)
+    kidx = [controls.ICT_NAMES.index(n) for n in controls.LEARNED]
+    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv, rf,
+                           part_ids(ids))
+    sim = random_similarity(rng)
+    head = sim.apply(rv)
+    lm = detect_landmarks(head, rf, up=sim.rotation @ [0, 1, 0], forward=sim.rotation @ [0, 0, 1])
+    p = transfer_expressions(head, rf, lm.points, controls.LEARNED)
+    s = score(sim.inverse().apply_vectors(p.deltas), ref, 240.0 / np.ptp(rv[:, 1]))
+    mae, zero = np.nanmean(s["mae"]), np.nanmean(s["zero_mae"])
+    print(f"prior MAE {mae:.3f} mm (Q95 {np.nanmean(s['q95']):.3f}), zero {zero:.3f}")
+    assert mae < PRIOR_MAE_BOUND_MM
+    assert mae < PRIOR_VS_ZERO * zero
+
+
+def test_short_training_beats_the_prior_on_validation(tmp_path) -> None:
+    """`toporig train` (default --model toporig) on a tiny build: step 0 is the prior, and the
+    best checkpoint's validation error ends below the prior's on every stream."""
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    data = write_synthetic_dataset(tmp_path / "data", identities=6)
+    run = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--epochs",
+                                   "4", "--width", "16", "--threads", "1", "--lr", "2e-3"])
+    assert res.exit_code == 0, res.output
+    vals = [json.loads(line)["val"] for line in (run / "log.jsonl").read_text().splitlines()
+            if '"val"' in line]
+    first = vals[0]
+    for stream in ("ict", "transfer"):
+        assert first[stream]["model"]["mae_mm"] == pytest.approx(first[stream]["prior"]["mae_mm"])
+    best = json.loads((run / "best.json").read_text())["val"]
+    for stream in ("ict", "transfer"):
+        assert best[stream]["model"]["mae_mm"] < best[stream]["prior"]["mae_mm"]
