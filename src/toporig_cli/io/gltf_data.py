@@ -185,6 +185,8 @@ def read_accessor(doc: dict, buffers: list[bytes], index: int, path: Path) -> np
                        ncomp, dtype, path, f"{what} sparse values")
         if n and (idx.min() < 0 or idx.max() >= count):
             raise MeshFormatError(f"{path}: {what} sparse index out of range")
+        if n > 1 and (np.diff(idx) <= 0).any():
+            raise MeshFormatError(f"{path}: {what} sparse indices are not strictly increasing")
         values = values.copy()
         values[idx] = sub
     if acc.get("normalized") or ctype == 5126:
