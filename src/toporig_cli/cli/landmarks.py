@@ -9,8 +9,8 @@ import numpy as np
 import typer
 
 from toporig_cli.cli.app import app
-from toporig_cli.cli.common import check_output, console
-from toporig_cli.errors import InputError
+from toporig_cli.cli.common import check_output, console, set_verbose
+from toporig_cli.errors import InputError, LandmarkError
 
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
@@ -48,6 +48,9 @@ def landmarks_cli(
     forward: Annotated[str | None, typer.Option(
         help="The direction the face looks (+Z, ...); searched when not given.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    verbose: Annotated[bool, typer.Option(
+        "-v", "--verbose", help="Log every view the search tried; keep them in the JSON "
+        "under \"search\".")] = False,
 ) -> None:
     """Find MediaPipe's 478 face landmarks (iris included) on HEAD and lift them onto its
     surface.
@@ -58,26 +61,41 @@ def landmarks_cli(
     barycentrics on the welded triangles, confidence, up, forward and head_height; it can be
     edited and passed to `toporig rig --landmarks`.
 
+    When no face is found, the error is one line (exit code 3); the JSON then holds the search
+    log instead ("toporig-landmarks-search/1", no points) and the preview shows the six axis
+    views, so you can pick --up/--forward.
+
     Example: toporig landmarks head.glb -o head_landmarks.json --preview head_landmarks.png
     """
     from toporig_cli.core.files import atomic_write_bytes, atomic_write_text
     from toporig_cli.core.weld import weld
     from toporig_cli.io import load_asset
-    from toporig_cli.landmarks.pipeline import (detect_asset_landmarks, encode_png,
-                                                 landmarks_json_text, preview_image)
+    from toporig_cli.landmarks.pipeline import (asset_shading, detect_asset_landmarks, encode_png,
+                                                landmarks_json_text, preview_image, search_report,
+                                                search_sheet)
 
+    set_verbose(verbose)
     up_v, fwd_v = parse_axis(up, "--up"), parse_axis(forward, "--forward")
     check_output(output, force, (head,))
     if preview is not None:
         check_output(preview, force, (head, output))
     asset = load_asset(head)
     welded = weld(asset)
-    detection = detect_asset_landmarks(asset, welded, up=up_v, forward=fwd_v)
+    try:
+        detection = detect_asset_landmarks(asset, welded, up=up_v, forward=fwd_v)
+    except LandmarkError as exc:
+        atomic_write_text(output, search_report(exc))
+        written = [output.name]
+        if preview is not None:
+            sheet = search_sheet(welded.vertices, welded.faces, **asset_shading(asset, welded))
+            atomic_write_bytes(preview, encode_png(sheet))
+            written.append(preview.name)
+        raise LandmarkError(f"{exc} (details: {', '.join(written)})") from None
     lm = detection.landmarks
-    atomic_write_text(output, landmarks_json_text(lm))
+    atomic_write_text(output, landmarks_json_text(lm, detection.tried if verbose else None))
     if preview is not None:
         atomic_write_bytes(preview, encode_png(preview_image(detection)))
-    fmt = lambda v: "[" + ", ".join(f"{x:+.3f}" for x in v) + "]"  # noqa: E731
+    fmt = lambda v: "[" + ", ".join(f"{x:+.3f}" for x in v) + "]"
     console.print(f"{head}: {int(lm.valid.sum())}/{len(lm.valid)} landmarks, up {fmt(lm.up)}, "
                   f"forward {fmt(lm.forward)}, head height {lm.head_height:.4g} "
                   f"-> {output}" + (f", {preview}" if preview else ""), highlight=False)

@@ -84,15 +84,22 @@ def _quiet_logging() -> None:
         pass
 
 
+SENSITIVE_CONFIDENCE = 0.2
+"""Face detection / presence thresholds of the sensitive detector (MediaPipe's default is
+0.5): sculpts, grey busts and stylized heads often score below 0.5 as faces; the template fit
+residual (``orient.MAX_RESIDUAL``) guards against the false faces this lets through."""
+
+
 class FaceDetector:
     """A MediaPipe ``FaceLandmarker`` in IMAGE mode, one face. Use as a context manager or call
     ``close()``.
 
     Args:
         blendshapes: also run the 52-category ARKit blendshape classifier.
+        min_confidence: face detection and presence thresholds.
     """
 
-    def __init__(self, blendshapes: bool = False):
+    def __init__(self, blendshapes: bool = False, min_confidence: float = 0.5):
         _quiet_logging()
         bundle = task_bundle_path()
         with _muted_stderr():
@@ -101,6 +108,8 @@ class FaceDetector:
             options = vision.FaceLandmarkerOptions(
                 base_options=BaseOptions(model_asset_path=str(bundle)),
                 running_mode=vision.RunningMode.IMAGE, num_faces=1,
+                min_face_detection_confidence=min_confidence,
+                min_face_presence_confidence=min_confidence,
                 output_face_blendshapes=blendshapes)
             self._landmarker = vision.FaceLandmarker.create_from_options(options)
         self.blendshapes = blendshapes
@@ -154,24 +163,27 @@ class FaceDetector:
                 self._landmarker.close()
                 self._landmarker = None
 
-    def __enter__(self) -> "FaceDetector":
+    def __enter__(self) -> FaceDetector:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-_shared: dict[bool, FaceDetector] = {}
+_shared: dict[tuple[bool, bool], FaceDetector] = {}
 _shared_lock = threading.Lock()
 _exit_hook = False
 
 
-def shared_detector(blendshapes: bool = False) -> FaceDetector:
-    """A process-wide detector (created on first use, closed at exit)."""
+def shared_detector(blendshapes: bool = False, sensitive: bool = False) -> FaceDetector:
+    """A process-wide detector (created on first use, closed at exit); ``sensitive``: with
+    ``SENSITIVE_CONFIDENCE`` thresholds."""
+    key = (blendshapes, sensitive)
     with _shared_lock:
-        det = _shared.get(blendshapes)
+        det = _shared.get(key)
         if det is None or det._landmarker is None:
-            det = _shared[blendshapes] = FaceDetector(blendshapes=blendshapes)
+            det = _shared[key] = FaceDetector(
+                blendshapes=blendshapes, min_confidence=SENSITIVE_CONFIDENCE if sensitive else 0.5)
             global _exit_hook
             if not _exit_hook:
                 # Threading's exit hooks run in reverse order of registration, before atexit's:
@@ -247,9 +259,7 @@ def _canonical_mesh() -> np.ndarray:
     mesh = next(v for n, w, v in _fields(meta) if n == 1 and w == 2)  # canonical_mesh
     parts = []
     for n, w, v in _fields(mesh):  # vertex_buffer = 3: floats (x, y, z, u, v) per vertex
-        if n == 3 and w == 5:
-            parts.append(v)
-        elif n == 3 and w == 2:
+        if n == 3 and w == 5 or n == 3 and w == 2:
             parts.append(v)
     vb = np.frombuffer(b"".join(parts), "<f4").astype(np.float64)
     if len(vb) != 468 * 5:

@@ -1,40 +1,66 @@
 """Find a head's frontal frame (up, forward) in any orientation.
 
-Search: for each of the 6 axis directions taken as ``forward`` we render one small frontal view
-(``SEARCH_SIZE`` pixels) and run the detector on it rolled by 0/90/180/270 degrees (an image
-rotation, so the 24 axis-aligned frames cost 6 renders); MediaPipe copes with rolled faces, so
-the rolls of one axis stop at the first candidate that fits well (``GOOD_RESIDUAL``).
+Search, in phases that stop as soon as a candidate fits well (``GOOD_RESIDUAL``):
 
-Scoring: every detection is lifted onto the surface and scored by the residual of a similarity
-fit of the lifted 3D landmarks to MediaPipe's canonical template (``detect.template_landmarks``),
-relative to the template's size, plus ``SYMMETRY_WEIGHT`` x the left/right asymmetry of the
-fitted points as a tie-breaker (and a penalty for landmarks that did not land). Detector
-confidence is not used: on a cartoon head a side view can out-score the front, but its lifted
-points do not fit a face (a profile fits at ~0.3-0.7, a frontal ICT face at ~0.1).
+1. Axis views: for each of the 6 axis directions taken as ``forward`` one small frontal view
+   (``SEARCH_SIZE`` px), run through the detector rolled by 0/90/180/270 degrees (an image
+   rotation: 24 axis-aligned frames for 6 renders). A head in a plain frame ends here.
+2. Turned views (a finer yaw/pitch search): views yawed by ``TURNS`` around the frames of the
+   best candidates so far (a face seen at 30-60 deg off an axis is often found in some view,
+   badly), or around every axis frame when nothing was found; every view of this phase is also
+   shaded in the other ``shading.STYLES`` when the headlight shows no face, and the detector
+   runs with lower confidence thresholds (``detect.SENSITIVE_CONFIDENCE``): the fit residual,
+   not the detector, is the guard against false faces.
+3. Small faces: the axis views at twice the size, in top-centre crops (``SMALL_FACE_CROPS``),
+   for busts and bodies whose face is small in the view (sensitive detector, headlight and
+   key light).
 
-Refinement: the best candidate's fit rotation maps the template's +Y/+Z to the head's
-up/forward; we re-render at that frame, framed on the candidate's landmarks, and fit again
-(``REFINE_STEPS`` times), which also corrects tilts. A refined frame within ``SNAP_DEG`` of an
-axis-aligned one is snapped to it.
+Scoring: every detection is lifted onto the surface and scored by a similarity fit of the lifted
+3D landmarks to MediaPipe's canonical template (``detect.template_landmarks``): the residual
+relative to the template's size, plus ``SYMMETRY_WEIGHT`` x the left/right asymmetry as a
+tie-breaker, plus a penalty for landmarks that did not land. Candidates are ranked by the
+residual of the best ``CORE_FRACTION`` of the points after a refit on them, so a turned face
+whose far-side contour landed on the wrong surface still gives the right frame (a partial
+detection as a seed). Detector confidence is not used: on a cartoon head a side view can
+out-score the front, but its lifted points do not fit a face (a profile fits at ~0.3-0.7, a
+frontal ICT face at ~0.1).
 
-Small faces: if the refined best does not fit well, a second pass renders at twice the size and
-also looks in top-centre crops (``SMALL_FACE_CROPS``), for busts and bodies whose face is small
-in the view.
+Refinement: the ``REFINE_CANDIDATES`` best distinct candidates are refined: the fit rotation maps
+the template's +Y/+Z to the head's up/forward; we re-render at that frame, framed on the
+candidate's landmarks, and fit again (up to ``REFINE_STEPS`` times), which also corrects
+tilts. The refined candidate with the best full score wins. A refined frame within ``SNAP_DEG``
+of an axis-aligned one is snapped to it.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from toporig_cli.landmarks.detect import FaceDetector, mirror_index, template_landmarks
-from toporig_cli.landmarks.lift import Lift, lift_pixels
-from toporig_cli.landmarks.render import RayTarget, frame_mesh, head_frame, render
+from toporig_cli.landmarks.detect import (FaceDetector, mirror_index, shared_detector,
+                                          template_landmarks)
+from toporig_cli.landmarks.lift import lift_pixels
+from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh, head_frame,
+                                          render, shade)
+from toporig_cli.landmarks.shading import STYLES
+
+log = logging.getLogger(__name__)
 
 SEARCH_SIZE = 256
 SYMMETRY_WEIGHT = 0.25
-REFINE_STEPS = 2
+REFINE_STEPS = 3
+"""At most this many re-renders per refined candidate (it stops when the frame settles)."""
+SETTLED_DEG = 1.0
+REFINE_CANDIDATES = 3
+DISTINCT_DEG = 25.0
+"""Candidates whose frames differ by less than this are the same candidate."""
+CORE_FRACTION = 0.7
+TURNS = ((35.0, 0.0), (-35.0, 0.0), (0.0, 30.0), (0.0, -30.0), (70.0, 0.0), (-70.0, 0.0))
+"""(yaw, pitch) degrees of the turned views around a seed frame."""
+BLIND_TURNS = ((45.0, 0.0), (-45.0, 0.0))
+"""Turns around every axis frame when no view showed a face (with 4 rolls each)."""
 SMALL_FACE_CROPS = ((0.25, 0.0, 0.75, 0.5), (0.375, 0.0, 0.625, 0.25))
 """Top-centre windows (x0, y0, x1, y1 fractions) searched when no face fills the view: where a
 bust's or a body's head is once the frame is upright (MediaPipe's face detector sees a 128 px
@@ -48,6 +74,9 @@ GOOD_RESIDUAL = 0.15
 the search at larger sizes). ICT heads fit at ~0.10."""
 MAX_RESIDUAL = 0.3
 """A final fit worse than this is not a face (a profile seen as a face fits at ~0.3)."""
+SENSITIVE_MAX_RESIDUAL = 0.25
+"""The stricter bound for detections of the sensitive detector: a sphere's or a box's false
+face fits at 0.27-0.33; turned low-poly caricatures fit at ~0.15, cartoons at ~0.21."""
 SNAP_DEG = 3.0
 """A refined frame this close to an axis-aligned one is snapped to it."""
 AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
@@ -78,9 +107,13 @@ class FitScore:
     Attributes:
         residual: RMS fit residual / template RMS radius (dimensionless).
         symmetry: RMS left/right asymmetry of the fitted points / template RMS radius.
-        score: residual + SYMMETRY_WEIGHT * symmetry (lower is better; inf if unusable).
-        scale, rotation, translation: the similarity mapping template -> world.
+        score: residual + SYMMETRY_WEIGHT * symmetry + missing-point penalty (lower is
+            better; inf if unusable).
+        scale, rotation, translation: the similarity mapping template -> world, refitted on
+            the core points.
         count: number of face points used.
+        core: RMS residual of the best ``CORE_FRACTION`` of the points after the refit.
+        rank: ``score`` with ``core`` in place of ``residual``: how candidates are ranked.
     """
 
     residual: float
@@ -90,6 +123,8 @@ class FitScore:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
     count: int = 0
+    core: float = np.inf
+    rank: float = np.inf
 
 
 def score_landmarks(points: np.ndarray) -> FitScore:
@@ -103,15 +138,21 @@ def score_landmarks(points: np.ndarray) -> FitScore:
     if not s > 0:
         return FitScore(np.inf, np.inf, np.inf, count=int(ok.sum()))
     radius = float(np.sqrt(((tmpl - tmpl.mean(0)) ** 2).sum(1).mean()))
+    dist = np.linalg.norm((pts - t) @ rot / s - tmpl, axis=1)  # in the template frame
+    residual = float(np.sqrt((dist[ok] ** 2).mean())) / radius
+    core = ok & (dist <= np.quantile(dist[ok], CORE_FRACTION))
+    s, rot, t = similarity_fit(tmpl[core], pts[core])
+    if not s > 0:
+        return FitScore(np.inf, np.inf, np.inf, count=int(ok.sum()))
     local = (pts - t) @ rot / s  # world -> template frame, (468, 3)
-    residual = float(np.sqrt(((local[ok] - tmpl[ok]) ** 2).sum(1).mean())) / radius
+    core_res = float(np.sqrt(((local[core] - tmpl[core]) ** 2).sum(1).mean())) / radius
     mirror = mirror_index()[:468]
     both = ok & ok[mirror]
     asym = local[mirror] * np.array([-1.0, 1.0, 1.0]) - local
     symmetry = float(np.sqrt((asym[both] ** 2).sum(1).mean())) / radius if both.any() else np.inf
-    # missing points count against the candidate
-    score = residual + SYMMETRY_WEIGHT * symmetry + 0.5 * (1.0 - ok.mean())
-    return FitScore(residual, symmetry, score, s, rot, t, int(ok.sum()))
+    missing = 0.5 * (1.0 - ok.mean())  # missing points count against the candidate
+    return FitScore(residual, symmetry, residual + SYMMETRY_WEIGHT * symmetry + missing, s, rot,
+                    t, int(ok.sum()), core_res, core_res + SYMMETRY_WEIGHT * symmetry + missing)
 
 
 @dataclass
@@ -120,14 +161,40 @@ class Orientation:
 
     Attributes:
         up, forward: (3,) unit vectors (world) of the head frame.
-        fit: the template fit at that frame.
-        tried: human-readable list of the candidates tried and their outcome.
+        fit: the template fit at that frame (None: no face found).
+        tried: human-readable list of the views tried and their outcome.
+        style: the shading style that showed the face (``shading.STYLES``).
+        views: how many detector runs the search took.
+        best_seen: (residual, the bound it had to meet) of the best-fitting detection.
+        focus: (N, 3) the lifted landmarks of the best view (to frame the face on).
+        sensitive: whether the face needed the sensitive detector.
     """
 
     up: np.ndarray
     forward: np.ndarray
     fit: FitScore | None
     tried: list[str]
+    style: str = STYLES[0]
+    views: int = 0
+    best_seen: tuple[float, float] = (np.inf, MAX_RESIDUAL)
+    focus: np.ndarray | None = None
+    sensitive: bool = False
+
+
+@dataclass
+class Candidate:
+    """A detection in one view: its fit, its lifted points (N, 3), the style that showed it,
+    whether the sensitive detector found it."""
+
+    fit: FitScore
+    focus: np.ndarray
+    style: str
+    sensitive: bool = False
+
+    @property
+    def frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(up, forward) that the fit maps the template's +Y/+Z to."""
+        return self.fit.rotation[:, 1].copy(), self.fit.rotation[:, 2].copy()
 
 
 def _unroll(pixels: np.ndarray, k: int, size: int) -> np.ndarray:
@@ -148,12 +215,6 @@ def _axis_name(v: np.ndarray) -> str:
     return ("+" if v[i] > 0 else "-") + "XYZ"[i]
 
 
-def _frame_from_fit(fit: FitScore) -> tuple[np.ndarray, np.ndarray]:
-    up = fit.rotation @ np.array([0.0, 1.0, 0.0])
-    fwd = fit.rotation @ np.array([0.0, 0.0, 1.0])
-    return up, fwd
-
-
 def _snap(up: np.ndarray, fwd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lim = np.cos(np.radians(SNAP_DEG))
     out = []
@@ -163,6 +224,10 @@ def _snap(up: np.ndarray, fwd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if abs(out[0] @ out[1]) > 1e-9:
         return up, fwd
     return out[0], out[1]
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
 
 
 def detect_cropped(detector: FaceDetector, rgb: np.ndarray,
@@ -182,26 +247,138 @@ def detect_cropped(detector: FaceDetector, rgb: np.ndarray,
     return lm
 
 
-def view_fit(target: RayTarget, detector: FaceDetector, up: np.ndarray, fwd: np.ndarray,
-             size: int = SEARCH_SIZE, roll: int = 0, focus: np.ndarray | None = None,
-             **shading) -> tuple[FitScore | None, Lift | None]:
-    """Render the frontal view of frame (up, fwd) (framed on ``focus`` (N, 3) points with
-    ``FOCUS_MARGIN`` when given), detect (image rolled by ``roll`` x 90 deg), lift and score."""
-    if focus is not None and len(focus) >= MIN_FIT_POINTS:
-        cam = frame_mesh(target.vertices, up, fwd, width=size, height=size,
-                         margin=FOCUS_MARGIN, focus=focus)
-    else:
-        cam = frame_mesh(target.vertices, up, fwd, width=size, height=size)
-    res = render(None, None, cam, target=target, **shading)
-    return _fit_image(target, detector, res.rgb, cam, roll)
+def styled(res: RenderResult, target: RayTarget, styles: tuple[str, ...], shading: dict):
+    """(style, image) of a render in each of ``styles``, shaded lazily (the first is the
+    render's own)."""
+    for style in styles:
+        yield style, res.rgb if style == STYLES[0] else shade(res, target, style, **shading)
 
 
-def _fit_image(target, detector, rgb, cam, roll, crop=None):
-    lm = detect_cropped(detector, np.ascontiguousarray(np.rot90(rgb, roll)), crop)
-    if lm is None:
-        return None, None
-    lift = lift_pixels(target, cam, _unroll(lm, roll, cam.width))
-    return score_landmarks(lift.points), lift
+class _Search:
+    """The state of one orientation search: target, detectors, fixed axes, what was tried."""
+
+    def __init__(self, target: RayTarget, detector: FaceDetector, up, forward, shading: dict):
+        self.target, self.detector, self.shading = target, detector, shading
+        self.up = None if up is None else np.asarray(up, np.float64)
+        self.forward = None if forward is None else np.asarray(forward, np.float64)
+        self.tried: list[str] = []
+        self.views = 0
+        self.sensitive: FaceDetector | None = None
+        self.best_seen = (np.inf, MAX_RESIDUAL)
+        """(residual, the bound it had to meet) of the best-fitting detection seen."""
+
+    def fixed(self, up: np.ndarray, fwd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(up, forward) with the caller's fixed axes put back."""
+        return (up if self.up is None else self.up), (fwd if self.forward is None else self.forward)
+
+    def view(self, cam: Camera, label: str, rolls=(0,), crops=(None,), styles=STYLES[:1],
+             sensitive: bool = False) -> list[Candidate]:
+        """Render ``cam`` and detect in each roll x crop; further ``styles`` are tried only
+        while none of the previous showed a face. Stops at a candidate that fits well."""
+        res = render(None, None, cam, target=self.target, **self.shading)
+        det = self.detector
+        if sensitive:
+            if self.sensitive is None:
+                self.sensitive = shared_detector(sensitive=True)
+            det = self.sensitive
+        out: list[Candidate] = []
+        for style, rgb in styled(res, self.target, styles, self.shading):
+            seen = False
+            for k in rolls:
+                for crop in crops:
+                    self.views += 1
+                    name = (f"{label}{f' roll {90 * k}' if k else ''}"
+                            f"{'' if crop is None else ' crop'}"
+                            f"{'' if style == STYLES[0] else ' ' + style}")
+                    lm = detect_cropped(det, np.ascontiguousarray(np.rot90(rgb, k)), crop)
+                    if lm is None:
+                        self.tried.append(f"{name}: no face")
+                        continue
+                    seen = True
+                    lift = lift_pixels(self.target, cam, _unroll(lm, k, cam.width), lm[:, 2])
+                    fit = score_landmarks(lift.points)
+                    self.tried.append(f"{name}: fit {fit.residual:.3f} (core {fit.core:.3f}), "
+                                      f"asymmetry {fit.symmetry:.3f}, {fit.count} points")
+                    bound = SENSITIVE_MAX_RESIDUAL if sensitive else MAX_RESIDUAL
+                    if fit.residual < self.best_seen[0]:
+                        self.best_seen = (fit.residual, bound)
+                    if np.isfinite(fit.rank) and not (sensitive and fit.residual > bound):
+                        out.append(Candidate(fit, lift.points[lift.valid], style, sensitive))
+                        if fit.residual < GOOD_RESIDUAL:
+                            return out  # other rolls/styles would find the same face
+            if seen:
+                break
+        return out
+
+    def axis_views(self, size: int, crops=(None,), styles=STYLES[:1],
+                   sensitive: bool = False) -> list[Candidate]:
+        out = []
+        for f in _forward_candidates(self.up, self.forward):
+            if self.up is not None:
+                ref_up, rolls = self.up, (0,)
+            else:
+                ref_up = AXES[np.argmin(np.abs(AXES @ f))]
+                ref_up, rolls = ref_up - f * (ref_up @ f), (0, 1, 2, 3)
+            frame = head_frame(ref_up, f)
+            cam = frame_mesh(self.target.vertices, frame[1], frame[2], width=size, height=size)
+            out += self.view(cam, f"forward {_axis_name(f)} at {size} px", rolls, crops, styles,
+                             sensitive)
+            if out and min(c.fit.residual for c in out) < GOOD_RESIDUAL:
+                break
+        return out
+
+    def turned_views(self, seeds: list[tuple[np.ndarray, np.ndarray]], size: int,
+                     turns=TURNS, rolls=(0,)) -> list[Candidate]:
+        """Views yawed/pitched by ``turns`` around each seed frame (up, forward), every style,
+        sensitive detector."""
+        out = []
+        for up, fwd in seeds:
+            up, fwd = self.fixed(up, fwd)
+            frame = head_frame(up, fwd)
+            for yaw, pitch in turns:
+                cam = frame_mesh(self.target.vertices, frame[1], frame[2], yaw_deg=yaw,
+                                 pitch_deg=pitch, width=size, height=size)
+                out += self.view(cam, f"forward {_axis_name(frame[2])} turned {yaw:+.0f}/"
+                                      f"{pitch:+.0f} deg", rolls, styles=STYLES,
+                                 sensitive=True)
+                if out and min(c.fit.residual for c in out) < GOOD_RESIDUAL:
+                    return out
+        return out
+
+    def refine(self, cand: Candidate, sensitive: bool = False) -> Candidate:
+        """Re-render frontally at the candidate's frame, framed on its landmarks, and re-fit
+        until the frame settles (or ``REFINE_STEPS``); the candidate's style first."""
+        styles = (cand.style,) + tuple(s for s in STYLES if s != cand.style)
+        for _ in range(REFINE_STEPS):
+            up, fwd = self.fixed(*cand.frame)
+            frame = head_frame(up, fwd)
+            kw = dict(margin=FOCUS_MARGIN, focus=cand.focus) \
+                if len(cand.focus) >= MIN_FIT_POINTS else {}
+            cam = frame_mesh(self.target.vertices, frame[1], frame[2], width=SEARCH_SIZE,
+                             height=SEARCH_SIZE, **kw)
+            new = self.view(cam, f"refined forward {np.round(frame[2], 2).tolist()}",
+                            styles=styles if sensitive else styles[:1], sensitive=sensitive)
+            if not new:
+                break
+            best = min(new, key=lambda c: c.fit.score)
+            moved = max(_angle(best.frame[0], cand.frame[0]), _angle(best.frame[1], cand.frame[1]))
+            cand = best
+            if moved < SETTLED_DEG:
+                break
+        return cand
+
+    def refine_best(self, cands: list[Candidate], sensitive: bool = False) -> Candidate | None:
+        """The best (full score) of the ``REFINE_CANDIDATES`` best distinct candidates
+        (ranked on their core fit), each refined."""
+        picked: list[Candidate] = []
+        for c in sorted(cands, key=lambda c: c.fit.rank):
+            if all(max(_angle(c.frame[0], p.frame[0]), _angle(c.frame[1], p.frame[1]))
+                   > DISTINCT_DEG for p in picked):
+                picked.append(c)
+            if len(picked) == REFINE_CANDIDATES:
+                break
+        refined = [self.refine(c, sensitive) for c in picked]
+        return min(refined, key=lambda c: c.fit.score) if refined else None
 
 
 def _forward_candidates(up: np.ndarray | None, forward: np.ndarray | None) -> list[np.ndarray]:
@@ -217,80 +394,54 @@ def _forward_candidates(up: np.ndarray | None, forward: np.ndarray | None) -> li
     return list(AXES)
 
 
-def _search_pass(target, detector, fwds, up, size, crops, tried, shading):
-    """Best (score, focus points (N, 3), fit) over the candidate views of one pass, or None."""
-    best = None
-    for f in fwds:
-        if up is not None:
-            ref_up = np.asarray(up, np.float64)
-            rolls = [0]
-        else:
-            ref_up = AXES[np.argmin(np.abs(AXES @ f))]
-            ref_up = ref_up - f * (ref_up @ f)
-            rolls = [0, 1, 2, 3]
-        frame = head_frame(ref_up, f)
-        cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
-        rgb = render(None, None, cam, target=target, **shading).rgb
-        for k, crop in ((k, c) for k in rolls for c in crops):
-            fit, lift = _fit_image(target, detector, rgb, cam, k, crop)
-            label = (f"forward {_axis_name(f)} roll {90 * k} at {size} px"
-                     + ("" if crop is None else " top crop"))
-            if fit is None:
-                tried.append(f"{label}: no face")
-                continue
-            tried.append(f"{label}: fit residual {fit.residual:.3f}, asymmetry "
-                         f"{fit.symmetry:.3f}, {fit.count} points")
-            if np.isfinite(fit.score) and (best is None or fit.score < best[0]):
-                best = (fit.score, lift.points[lift.valid], fit)
-            if fit.residual < GOOD_RESIDUAL:
-                break  # the detector copes with roll; other rolls would find the same face
-    return best
-
-
-def _refine(target, detector, best, up, forward, shading) -> FitScore:
-    """Re-render frontally at the fitted frame (framed on the landmarks) and re-fit."""
-    _, focus, fit = best
-    for _ in range(REFINE_STEPS):
-        new_up, new_fwd = _frame_from_fit(fit)
-        if up is not None:
-            new_up = np.asarray(up, np.float64)
-        if forward is not None:
-            new_fwd = np.asarray(forward, np.float64)
-        frame = head_frame(new_up, new_fwd)
-        new_fit, new_lift = view_fit(target, detector, frame[1], frame[2], size=SEARCH_SIZE,
-                                     focus=focus, **shading)
-        if new_fit is None or not np.isfinite(new_fit.score):
-            break
-        fit, focus = new_fit, new_lift.points[new_lift.valid]
-    return fit
+def _better(a: Candidate | None, b: Candidate | None) -> Candidate | None:
+    if a is None or (b is not None and b.fit.score < a.fit.score):
+        return b
+    return a
 
 
 def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarray | None = None,
                      forward: np.ndarray | None = None, size: int = SEARCH_SIZE,
                      **shading) -> Orientation:
     """Search the head's (up, forward); either may be fixed by the caller (the other is then
-    searched among the axes perpendicular to it). Candidates are rendered at ``size`` pixels;
-    unless the refined best fits well (``GOOD_RESIDUAL``), a second pass renders at twice that
-    and looks in top-centre crops too. Returns ``fit=None`` if no candidate worked."""
-    tried: list[str] = []
-    fwds = _forward_candidates(up, forward)
-    fit = None
-    for psize, crops in ((size, (None,)), (2 * size, (None,) + SMALL_FACE_CROPS)):
-        best = _search_pass(target, detector, fwds, up, psize, crops, tried, shading)
+    searched among the axes perpendicular to it). Phases as in the module docstring; returns
+    ``fit=None`` if no candidate worked."""
+    search = _Search(target, detector, up, forward, shading)
+    good = lambda c: c is not None and c.fit.residual < GOOD_RESIDUAL
+    cands = search.axis_views(size)
+    best = search.refine_best(cands)
+    if not good(best):
+        seeds = [c.frame for c in sorted(cands, key=lambda c: c.fit.rank)][:2]
         if best is not None:
-            refined = _refine(target, detector, best, up, forward, shading)
-            if fit is None or refined.score < fit.score:
-                fit = refined
-        if fit is not None and fit.residual < GOOD_RESIDUAL:
-            break
-    if fit is None:
+            seeds.insert(0, best.frame)
+        if seeds:
+            turned = search.turned_views(_distinct(seeds), size)
+        else:  # nothing anywhere: turn around every axis frame, rolled too
+            fwds = _forward_candidates(search.up, search.forward)
+            ups = [search.up if search.up is not None else AXES[np.argmin(np.abs(AXES @ f))]
+                   for f in fwds]
+            turned = search.turned_views([(u - f * (u @ f), f) for u, f in zip(ups, fwds)], size,
+                                         BLIND_TURNS, (0,) if search.up is not None else
+                                         (0, 1, 2, 3))
+        best = _better(best, search.refine_best(turned, sensitive=True))
+    if not good(best):
+        small = search.axis_views(2 * size, SMALL_FACE_CROPS, STYLES[:2], sensitive=True)
+        best = _better(best, search.refine_best(small, sensitive=True))
+    for line in search.tried:
+        log.debug("landmark search: %s", line)
+    if best is None:
         return Orientation(np.asarray(up if up is not None else [0, 1, 0], np.float64),
                            np.asarray(forward if forward is not None else [0, 0, 1], np.float64),
-                           None, tried)
-    final_up, final_fwd = _frame_from_fit(fit)
-    if up is not None:
-        final_up = np.asarray(up, np.float64)
-    if forward is not None:
-        final_fwd = np.asarray(forward, np.float64)
+                           None, search.tried, views=search.views, best_seen=search.best_seen)
+    final_up, final_fwd = search.fixed(*best.frame)
     frame = head_frame(*_snap(*head_frame(final_up, final_fwd)[1:]))
-    return Orientation(frame[1], frame[2], fit, tried)
+    return Orientation(frame[1], frame[2], best.fit, search.tried, best.style, search.views,
+                       search.best_seen, best.focus, best.sensitive)
+
+
+def _distinct(frames: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    for up, fwd in frames:
+        if all(max(_angle(up, u), _angle(fwd, f)) > DISTINCT_DEG for u, f in out):
+            out.append((up, fwd))
+    return out

@@ -21,7 +21,7 @@ the input's units.
 from __future__ import annotations
 
 import json
-import re
+import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -31,10 +31,13 @@ from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.detect import FaceDetector, shared_detector, template_landmarks
 from toporig_cli.landmarks.lift import Lift, combine_views, lift_pixels, side_eligibility
 from toporig_cli.landmarks.orient import (MAX_RESIDUAL, SMALL_FACE_CROPS, detect_cropped,
-                                          find_orientation, score_landmarks)
-from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh,
-                                          head_frame, render)
+                                          find_orientation, score_landmarks, styled)
+from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh, head_frame,
+                                          render, shade)
 from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet
+from toporig_cli.landmarks.shading import STYLES
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from toporig_cli.core.asset import Asset
@@ -63,9 +66,10 @@ class LandmarkDetection:
         landmarks: the LandmarkSet.
         front: the frontal render.
         front_pixels: (478, 2) float64 landmark pixels detected on ``front``.
-        tried: description of the orientation candidates tried.
+        tried: description of the views tried and what each showed.
         target: the prepared mesh (for re-rendering, e.g. a sharper preview).
-        shading: the colour keyword arguments the renders used.
+        shading: the colour and style keyword arguments of ``render`` that showed the face.
+        views: how many detector runs it took.
     """
 
     landmarks: LandmarkSet
@@ -74,6 +78,7 @@ class LandmarkDetection:
     tried: list[str]
     target: RayTarget | None = None
     shading: dict | None = None
+    views: int = 0
 
 
 def _unit(v, name: str) -> np.ndarray:
@@ -83,27 +88,37 @@ def _unit(v, name: str) -> np.ndarray:
     return a / np.linalg.norm(a)
 
 
-def _fail(msg: str, tried: list[str]) -> LandmarkError:
-    empty = [t for t in tried if t.endswith("no face")]
-    other = [t for t in tried if not t.endswith("no face")]
-    parts = []
-    if empty:
-        found = [re.match(r"forward (\S+) roll (\d+) at (\d+) px", t) for t in empty]
-        parts.extend(t for t, m in zip(empty, found) if not m)
-        found = [m.groups() for m in found if m]
-        if found:
-            axes, rolls, sizes = (sorted({g[i] for g in found}, key=key)
-                                  for i, key in ((0, str), (1, int), (2, int)))
-            crops = any(t.endswith("top crop: no face") for t in empty)
-            parts.append(f"no face in {len(empty)} views: forward {'/'.join(axes)}, rolled "
-                         f"{'/'.join(rolls)} deg, at {' and '.join(sizes)} px"
-                         + (", whole and top-centre crops" if crops else ""))
-    parts.extend(other[:6])
-    if len(other) > 6:
-        parts.append(f"{len(other) - 6} more")
-    detail = "; ".join(parts) if parts else "nothing"
-    return LandmarkError(f"{msg} (tried: {detail}). Pass --up/--forward to give the head's "
-                         "orientation, or --landmarks FILE with landmarks placed by hand")
+HINT = "pass --up/--forward, or --landmarks FILE"
+
+
+def _fail(what: str, tried: list[str], views: int, hint: str = HINT) -> LandmarkError:
+    """One short line saying what failed and what to do; the views tried go to the debug log
+    and ride on the error (``details``, ``views``) for the JSON / preview reports."""
+    for line in tried:
+        log.debug("landmark search: %s", line)
+    err = LandmarkError(f"{what}: {hint}")
+    err.details = list(tried)
+    err.views = views
+    return err
+
+
+def _detect_front(dets: list, res: RenderResult, target: RayTarget,
+                  styles: tuple[str, ...], shading: dict, crops: tuple, tried: list[str]
+                  ) -> tuple[np.ndarray | None, str, FaceDetector | None, int]:
+    """First detection on a frontal render over detectors (functions giving one, so the
+    sensitive one starts only when needed) x styles x crops: (landmarks (478, 3) or None,
+    style, detector, views tried)."""
+    views = 0
+    for get in dets:
+        det = get()
+        for style, rgb in styled(res, target, styles, shading):
+            for crop in crops:
+                views += 1
+                lm = detect_cropped(det, rgb, crop)
+                if lm is not None:
+                    return lm, style, det, views
+    tried.append(f"frontal view at {res.camera.width} px: no face in {views} tries")
+    return None, styles[0], None, views
 
 
 def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
@@ -119,33 +134,55 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
     det = detector or shared_detector()
     shading = dict(vertex_colors=vertex_colors, uv=uv, texture=texture)
     tried: list[str] = []
+    views = 0
     if up is not None:
         up = _unit(up, "up")
     if forward is not None:
         forward = _unit(forward, "forward")
+    styles, focus = STYLES, None
+    dets = [lambda: det, lambda: shared_detector(sensitive=True)]
     if up is not None and forward is not None:
         if abs(up @ forward) > 0.99:
             raise LandmarkError("up and forward must not be parallel")
         frame = head_frame(up, forward)
         tried.append(f"given up {np.round(up, 3).tolist()} forward "
                      f"{np.round(forward, 3).tolist()}")
+        given = "no face found in the frontal view of the given --up/--forward"
     else:
         orient = find_orientation(target, det, up=up, forward=forward, **shading)
         tried.extend(orient.tried)
+        views = orient.views
+        seen, bound = orient.best_seen
         if orient.fit is None:
-            raise _fail("no face found in any orientation", tried)
+            raise _fail(f"no face found (tried {views} views, " + (
+                f"best fit {seen:.2f} > {bound:.2f})" if np.isfinite(seen)
+                else "none showed a face)"), tried, views)
+        if not orient.fit.residual <= MAX_RESIDUAL:
+            raise _fail(f"no face found (tried {views} views; best fit "
+                        f"{orient.fit.residual:.2f} > {MAX_RESIDUAL:.2f})", tried, views)
         frame = head_frame(orient.up, orient.forward)
+        styles = (orient.style,) + tuple(s for s in STYLES if s != orient.style)
+        focus = orient.focus
+        if orient.sensitive:
+            dets = dets[1:]
+        given = f"no face found in the frontal view (tried {views} views)"
     up_v, fwd_v = frame[1], frame[2]
 
     cam = frame_mesh(target.vertices, up_v, fwd_v, width=front_size, height=front_size)
     front = render(None, None, cam, target=target, **shading)
-    lm = None
-    for crop in (None,) + SMALL_FACE_CROPS:
-        lm = detect_cropped(det, front.rgb, crop)
-        if lm is not None:
-            break
+    lm, style, det, n = _detect_front(dets, front, target, styles, shading,
+                                      (None,) + SMALL_FACE_CROPS, tried)
+    views += n
+    if lm is None and focus is not None and len(focus) >= MIN_FOUND:
+        # the search saw the face: frame the frontal view on it
+        cam = frame_mesh(target.vertices, up_v, fwd_v, width=front_size, height=front_size,
+                         margin=FRONT_MARGIN, focus=focus)
+        front = render(None, None, cam, target=target, **shading)
+        lm, style, det, n = _detect_front(dets, front, target, styles, shading, (None,), tried)
+        views += n
     if lm is None:
-        raise _fail("no face found in the frontal render", tried + ["frontal view: no face"])
+        raise _fail(given, tried, views)
+    front.rgb = front.rgb if style == STYLES[0] else shade(front, target, style, **shading)
     lifts: list[Lift] = [lift_pixels(target, cam, lm[:, :2], lm[:, 2])]
     yaws = [0.0]
     face_pts = lifts[0].points[lifts[0].valid]
@@ -153,7 +190,7 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
         # a small face (a bust, a body): a second frontal view framed on the face
         fcam = frame_mesh(target.vertices, up_v, fwd_v, width=front_size, height=front_size,
                           margin=FRONT_MARGIN, focus=face_pts)
-        ffront = render(None, None, fcam, target=target, **shading)
+        ffront = render(None, None, fcam, target=target, style=style, **shading)
         flm = det.detect(ffront.rgb)
         if flm is not None:
             flift = lift_pixels(target, fcam, flm[:, :2], flm[:, 2])
@@ -166,7 +203,8 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
         scam = frame_mesh(target.vertices, up_v, fwd_v, yaw_deg=yaw, width=side_size,
                           height=side_size, margin=SIDE_MARGIN,
                           focus=face_pts if len(face_pts) >= MIN_FOUND else None)
-        slm = det.detect(render(None, None, scam, target=target, **shading).rgb)
+        slm = det.detect(render(None, None, scam, target=target, style=style, **shading).rgb)
+        views += 1
         if slm is None:
             continue
         lifts.append(lift_pixels(target, scam, slm[:, :2], slm[:, 2]))
@@ -174,17 +212,19 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
     lift = combine_views(lifts, side_eligibility(template_landmarks(), yaws))
     found = int(lift.valid.sum())
     if found < MIN_FOUND:
-        raise _fail(f"only {found} of {NUM_LANDMARKS} landmarks landed on the surface", tried)
+        raise _fail(f"only {found} of {NUM_LANDMARKS} landmarks landed on the surface "
+                    f"(need {MIN_FOUND})", tried, views)
     fit = score_landmarks(lift.points)
     if not np.isfinite(fit.score) or fit.residual > MAX_RESIDUAL:
-        raise _fail(f"the detected points do not fit a face (residual {fit.residual:.2f})",
-                    tried)
+        raise _fail(f"no face found (tried {views} views; best fit {fit.residual:.2f} > "
+                    f"{MAX_RESIDUAL:.2f})", tried, views)
     heights = target.vertices @ up_v
     landmarks = LandmarkSet(points=lift.points, face=lift.face.astype(np.int64), bary=lift.bary,
                             confidence=np.clip(lift.cos, 0.0, 1.0), up=up_v, forward=fwd_v,
                             head_height=float(heights.max() - heights.min()))
     return LandmarkDetection(landmarks=landmarks, front=front, front_pixels=lm[:, :2],
-                             tried=tried, target=target, shading=shading)
+                             tried=tried, target=target, shading=dict(shading, style=style),
+                             views=views)
 
 
 def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray | None = None,
@@ -207,7 +247,7 @@ def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray 
                                  vertex_colors=vertex_colors, uv=uv, texture=texture).landmarks
 
 
-def asset_shading(asset: "Asset", welded: "WeldedMesh") -> dict:
+def asset_shading(asset: Asset, welded: WeldedMesh) -> dict:
     """Colours for rendering a welded asset: ``vertex_colors`` (V, 4) averaged over split copies
     when any primitive has colours, and the base-colour ``texture`` of the material covering
     most triangles with per-face-corner ``uv`` (F, 3, 2) (NaN on faces of other materials).
@@ -275,18 +315,51 @@ def preview_image(detection: LandmarkDetection, scale: int = 2) -> np.ndarray:
     return img[:, :, ::-1].copy()
 
 
-def landmarks_json_text(landmarks: LandmarkSet) -> str:
-    """``LandmarkSet.to_json`` as text with one landmark row per line (easy to edit by hand)."""
+def landmarks_json_text(landmarks: LandmarkSet, search: list[str] | None = None) -> str:
+    """``LandmarkSet.to_json`` as text with one landmark row per line (easy to edit by hand);
+    ``search``: the views tried, kept under "search"."""
     obj = landmarks.to_json()
+    if search is not None:
+        obj["search"] = list(search)
     parts = []
     for key, val in obj.items():
         if isinstance(val, list) and val and (isinstance(val[0], list) or val[0] is None
-                                              or key in ("face", "confidence")):
+                                              or key in ("face", "confidence", "search")):
             rows = ",\n  ".join(json.dumps(r) for r in val)
             parts.append(f" {json.dumps(key)}: [\n  {rows}\n ]")
         else:
             parts.append(f" {json.dumps(key)}: {json.dumps(val)}")
     return "{\n" + ",\n".join(parts) + "\n}\n"
+
+
+def search_report(error: LandmarkError) -> str:
+    """JSON text ("toporig-landmarks-search/1") of a failed search: the error line, how many
+    views were tried and what each showed. Not a landmarks file (it has no points)."""
+    return json.dumps({"format": "toporig-landmarks-search/1", "error": str(error),
+                       "views": getattr(error, "views", 0),
+                       "search": getattr(error, "details", [])}, indent=1) + "\n"
+
+
+def search_sheet(vertices: np.ndarray, faces: np.ndarray, size: int = 256, **shading
+                 ) -> np.ndarray:
+    """(2 size, 3 size, 3) uint8 RGB: the six axis views the search starts from (headlight
+    shading), labelled with the axis facing the camera; for a failure preview."""
+    import cv2
+
+    from toporig_cli.landmarks.orient import AXES
+
+    target = RayTarget(vertices, faces)
+    tiles = []
+    for fwd in AXES:
+        ref = AXES[np.argmin(np.abs(AXES @ fwd))]
+        frame = head_frame(ref - fwd * (ref @ fwd), fwd)
+        cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
+        img = np.ascontiguousarray(render(None, None, cam, target=target, **shading).rgb)
+        axis = "XYZ"[int(np.abs(fwd).argmax())]
+        cv2.putText(img, f"{'+' if fwd.max() > 0 else '-'}{axis} toward camera", (6, 18),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 0), 1, cv2.LINE_AA)
+        tiles.append(img)
+    return np.concatenate([np.concatenate(tiles[:3], 1), np.concatenate(tiles[3:], 1)], 0)
 
 
 def encode_png(rgb: np.ndarray) -> bytes:
@@ -307,7 +380,7 @@ def decode_image(data: bytes) -> np.ndarray | None:
     return None if img is None else img[:, :, ::-1].copy()
 
 
-def detect_asset_landmarks(asset: "Asset", welded: "WeldedMesh | None" = None, *,
+def detect_asset_landmarks(asset: Asset, welded: WeldedMesh | None = None, *,
                            up: np.ndarray | None = None, forward: np.ndarray | None = None
                            ) -> LandmarkDetection:
     """``detect_landmarks_full`` on an asset's welded mesh, shaded with its texture or vertex
@@ -322,4 +395,4 @@ def detect_asset_landmarks(asset: "Asset", welded: "WeldedMesh | None" = None, *
 
 __all__ = ["Camera", "LandmarkDetection", "asset_shading", "detect_asset_landmarks",
            "detect_landmarks", "detect_landmarks_full", "encode_png",
-           "landmarks_json_text", "preview_image"]
+           "landmarks_json_text", "preview_image", "search_report", "search_sheet"]

@@ -1,6 +1,6 @@
 """CPU ray-cast renderer: embree (trimesh + embreex) first hits give per-pixel depth, normal, face
-id and barycentrics; shading is Lambert times a base colour (texture, vertex colours or a flat
-skin tone).
+id and barycentrics; ``shading`` turns them into colours (several lighting styles of one ray
+cast, ``shade``).
 
 Dimension letters: V vertices, F triangles, N points, H x W pixels.
 
@@ -20,10 +20,16 @@ from functools import lru_cache
 import numpy as np
 
 from toporig_cli.errors import InputError
+from toporig_cli.landmarks.shading import base_colors, concavity, light, sample_texture
+
+__all__ = ["DEFAULT_BACKGROUND", "DEFAULT_BASE_COLOR", "Camera", "RayTarget", "RenderResult",
+           "frame_mesh", "head_frame", "render", "render_heatmap_colors", "sample_texture",
+           "shade"]
 
 DEFAULT_BASE_COLOR = np.array([0.86, 0.70, 0.60])
 """Flat skin tone used when a mesh has neither texture nor vertex colours (RGB in [0, 1])."""
 DEFAULT_BACKGROUND = np.array([0.0, 0.0, 0.0])
+LUMA = np.array([0.299, 0.587, 0.114])
 
 
 @dataclass(frozen=True)
@@ -54,13 +60,13 @@ class Camera:
         """(3,) the view direction."""
         return self.rotation[2]
 
-    def resized(self, width: int, height: int) -> "Camera":
+    def resized(self, width: int, height: int) -> Camera:
         """The same camera with another image size (same vertical field of view)."""
         return replace(self, width=int(width), height=int(height))
 
     @staticmethod
     def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray, *, fov_deg: float = 20.0,
-                width: int = 512, height: int = 512) -> "Camera":
+                width: int = 512, height: int = 512) -> Camera:
         """A camera at ``eye`` (3,) looking at ``target`` (3,) with ``up`` (3,) pointing up in the
         image."""
         eye = np.asarray(eye, np.float64)
@@ -193,6 +199,7 @@ class RayTarget:
         mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
         self._intersector = RayMeshIntersector(mesh)
         self._vertex_normals: np.ndarray | None = None
+        self._concavity: np.ndarray | None = None
 
     @property
     def vertex_normals(self) -> np.ndarray:
@@ -207,6 +214,13 @@ class RayTarget:
             n = np.linalg.norm(vn, axis=1, keepdims=True)
             self._vertex_normals = vn / np.where(n > 0, n, 1.0)
         return self._vertex_normals
+
+    @property
+    def concavity(self) -> np.ndarray:
+        """(V,) scale-free concavity (``shading.concavity``), > 0 in hollows."""
+        if self._concavity is None:
+            self._concavity = concavity(self.vertices, self.faces, self.vertex_normals)
+        return self._concavity
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -307,7 +321,8 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
            vertex_colors: np.ndarray | None = None, uv: np.ndarray | None = None,
            texture: np.ndarray | None = None, target: RayTarget | None = None,
            background: np.ndarray = DEFAULT_BACKGROUND,
-           base_color: np.ndarray = DEFAULT_BASE_COLOR) -> RenderResult:
+           base_color: np.ndarray = DEFAULT_BASE_COLOR, style: str = "headlight"
+           ) -> RenderResult:
     """Ray-cast a triangle mesh.
 
     Args:
@@ -319,18 +334,19 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
             face corner (F, 3, 2) (NaN: untextured face), used with ``texture`` (Ht, Wt, 3|4)
             uint8 or float, sampled bilinearly.
         target: a prepared ``RayTarget`` to reuse its BVH across renders.
+        style: lighting (``shading.STYLES``); the default is ambient + Lambert from a light at
+            the camera. ``shade`` gives other styles of the same render.
     Returns:
-        RenderResult; shading is ambient + Lambert from a light at the camera.
+        RenderResult.
     """
     if target is None:
         target = RayTarget(vertices, faces)
     if width is not None or height is not None:
         camera = camera.resized(width or camera.width, height or camera.height)
-    h, w = camera.height, camera.width
     origins, dirs = camera.rays()
     hit, face, bh, points = target.intersect_hits(origins, dirs)
     fidx = target.faces[face]  # (N_hit, 3)
-    dh = dirs[hit]
+    dh = dirs[hit]  # (N_hit, 3)
 
     depth = (points - camera.eye) @ camera.forward
     n = np.einsum("nk,nkc->nc", bh, target.vertex_normals[fidx])
@@ -344,52 +360,36 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
     # unit length, and flipped to face the camera (two-sided)
     n *= (np.where(facing > 0, -1.0, 1.0) / np.maximum(norm, 1e-12))[:, None]
 
-    if texture is not None and uv is not None:
-        uv = np.asarray(uv, np.float64)
-        corner_uv = uv[face] if uv.ndim == 3 else uv[fidx]  # (N_hit, 3, 2)
-        tuv = np.einsum("nk,nkc->nc", bh, corner_uv)
-        textured = np.isfinite(tuv).all(1)
-        color = np.broadcast_to(np.asarray(base_color, np.float64), (len(hit), 3)).copy()
-        if vertex_colors is not None:
-            color = np.einsum("nk,nkc->nc", bh, _unit_colors(vertex_colors)[:, :3][fidx])
-        color[textured] = sample_texture(texture, tuv[textured])
-    elif vertex_colors is not None:
-        vc = _unit_colors(vertex_colors)[:, :3]
-        color = np.einsum("nk,nkc->nc", bh, vc[fidx])
-    else:
-        color = np.asarray(base_color, np.float64)[None, :]
-    lambert = np.clip(-np.einsum("nc,nc->n", n, dh), 0.0, 1.0)  # headlight
-    shade = (0.25 + 0.75 * lambert) * 255.0
-    rgb = np.empty((h * w, 3), np.uint8)
+    res = RenderResult(rgb=np.empty((0, 0, 3), np.uint8), camera=camera, hit=hit,
+                       hit_face=face, hit_bary=bh, hit_depth=depth, hit_normal=n)
+    res.rgb = shade(res, target, style, vertex_colors=vertex_colors, uv=uv, texture=texture,
+                    background=background, base_color=base_color)
+    return res
+
+
+def shade(res: RenderResult, target: RayTarget, style: str = "headlight", *,
+          vertex_colors: np.ndarray | None = None, uv: np.ndarray | None = None,
+          texture: np.ndarray | None = None, background: np.ndarray = DEFAULT_BACKGROUND,
+          base_color: np.ndarray = DEFAULT_BASE_COLOR) -> np.ndarray:
+    """(H, W, 3) uint8 image of a render's hits shaded in ``style`` (``shading.STYLES``)
+    without casting rays again; colour arguments as for ``render``. The "cavity" style puts
+    the colours' brightness on a skin tint (grey sculpts read as skin)."""
+    cam = res.camera
+    color = res._cache.get("albedo")
+    if color is None:
+        color = res._cache["albedo"] = base_colors(target.faces, res.hit_face, res.hit_bary,
+                                                    base_color, vertex_colors, uv, texture)
+    hollow = None
+    if style == "cavity":
+        lum = color @ LUMA / (DEFAULT_BASE_COLOR @ LUMA)
+        color = np.clip(lum[:, None] * DEFAULT_BASE_COLOR, 0.0, 1.0)
+        hollow = np.einsum("nk,nk->n", res.hit_bary, target.concavity[target.faces[res.hit_face]])
+    dirs = _ray_grid(cam.width, cam.height, round(cam.focal, 9))[res.hit] @ cam.rotation
+    intensity = light(style, res.hit_normal, dirs, cam.rotation, hollow)
+    rgb = np.empty((cam.height * cam.width, 3), np.uint8)
     rgb[:] = np.clip(np.asarray(background, np.float64) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    rgb[hit] = np.clip(color * shade[:, None] + 0.5, 0, 255).astype(np.uint8)
-    return RenderResult(rgb=rgb.reshape(h, w, 3), camera=camera, hit=hit, hit_face=face,
-                        hit_bary=bh, hit_depth=depth, hit_normal=n)
-
-
-def _unit_colors(colors: np.ndarray) -> np.ndarray:
-    c = np.asarray(colors)
-    return c.astype(np.float64) / 255.0 if c.dtype.kind in "ui" else c.astype(np.float64)
-
-
-def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear, wrapping lookup of ``texture`` (Ht, Wt, C) at ``uv`` (N, 2) (v up) -> (N, 3)
-    float64 in [0, 1]."""
-    tex = _unit_colors(texture)
-    if tex.ndim == 2:
-        tex = tex[:, :, None]
-    if tex.shape[2] == 1:
-        tex = np.repeat(tex, 3, axis=2)
-    th, tw = tex.shape[:2]
-    x = (uv[:, 0] % 1.0) * tw - 0.5
-    y = ((1.0 - uv[:, 1]) % 1.0) * th - 0.5
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x0, x1 = x0 % tw, (x0 + 1) % tw
-    y0, y1 = y0 % th, (y0 + 1) % th
-    top = tex[y0, x0, :3] * (1 - fx) + tex[y0, x1, :3] * fx
-    bot = tex[y1, x0, :3] * (1 - fx) + tex[y1, x1, :3] * fx
-    return top * (1 - fy) + bot * fy
+    rgb[res.hit] = np.clip(color * (255.0 * intensity)[:, None] + 0.5, 0, 255).astype(np.uint8)
+    return rgb.reshape(cam.height, cam.width, 3)
 
 
 _HEAT_STOPS = np.array([[0.05, 0.03, 0.53], [0.0, 0.45, 0.95], [0.1, 0.8, 0.55],

@@ -1,0 +1,166 @@
+"""Face detection on the heads artists have: one case per detection-suite class, and "no face
+found" as one short line with exit code 3.
+
+The cases come from ``benchmarks/detection_cases.py`` (ICT FaceKit identities made eyeless,
+dressed, cut, warped, decimated, coloured or placed; the answer is ICT's landmark embedding
+carried along), made smaller here (10k faces) so each detection takes about a second. Errors
+are mm at a 240 mm head height. The full suite with its figures is
+``benchmarks/detection_suite.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from detection_cases import CLASSES, CaseMaker
+
+from toporig_cli.errors import LandmarkError
+from toporig_cli.landmarks import detect_landmarks_full
+
+MM = 240.0 / 22.3
+IDENTITY = 1001
+SMALL_FACES = 10_000
+MEDIAN_MM = {"caricature": 6.0, "low-poly caricature turned": 8.0, "decimated": 6.0}
+"""Median error bounds against the carried answer; 4 mm elsewhere. MediaPipe keeps human
+proportions, so strong warps and coarse meshes sit further from the answer (the suite's
+figures: benchmarks/results/detection_suite.md)."""
+FRAME_DEG = 15.0
+
+
+@pytest.fixture(scope="module")
+def maker(ict_dir):
+    from toporig_cli.data.anchors import ict_landmark_anchors
+    from toporig_cli.data.ict import load_ict
+
+    model = load_ict(ict_dir)
+    return CaseMaker(model, ict_landmark_anchors(model))
+
+
+def _small(case):
+    """The case decimated to ``SMALL_FACES`` (its answer is a set of points, so it stays)."""
+    from toporig_cli.data.remesh import RemeshSpec, remesh
+
+    if len(case.faces) > 2 * SMALL_FACES and not case.shading:
+        case.vertices, case.faces = remesh(case.vertices, case.faces,
+                                           RemeshSpec("decimate", SMALL_FACES // 2))
+    return case
+
+
+def _angle(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.dot(a, b), -1.0, 1.0))))
+
+
+def _detect(case):
+    det = detect_landmarks_full(case.vertices, case.faces, **case.shading)
+    pts = case.to_ict(det.landmarks.points)
+    truth = case.to_ict(case.truth)
+    ok = np.isfinite(pts).all(1) & np.isfinite(truth).all(1)
+    err = np.linalg.norm(pts[ok] - truth[ok], axis=1) * MM
+    frame = max(_angle(det.landmarks.up, case.rotation[:, 1]),
+                _angle(det.landmarks.forward, case.rotation[:, 2]))
+    return det, pts, err, frame
+
+
+@pytest.fixture(scope="module")
+def axis_aligned(maker):
+    """The plain head at full size: the twin of the rotated and unit-scaled cases."""
+    case = maker.make("axis-aligned", IDENTITY, np.random.default_rng(0))
+    return case, _detect(case)
+
+
+@pytest.mark.parametrize("cls", [c for c in CLASSES if c not in ("axis-aligned", "cartoon")])
+def test_suite_class(maker, axis_aligned, cls):
+    index = {"rotated": 7, "units": 1}.get(cls, 0)  # 45 deg about Y in mm; metres
+    case = maker.make(cls, IDENTITY, np.random.default_rng([IDENTITY, index]), index)
+    if cls not in ("rotated", "units"):
+        case = _small(case)
+    det, pts, err, frame = _detect(case)
+    print(f"{case.name}: {len(case.faces)} faces, median {np.median(err):.2f} mm, "
+          f"p90 {np.percentile(err, 90):.2f} mm, frame off {frame:.1f} deg, {det.views} views")
+    assert det.landmarks.valid.sum() >= 400
+    assert frame < FRAME_DEG
+    assert np.median(err) < MEDIAN_MM.get(cls, 4.0)
+    if cls in ("rotated", "units"):
+        # the same head, axis-aligned in cm: the placement must not change the answer
+        _, (_, ref, _, _) = axis_aligned
+        ok = np.isfinite(pts).all(1) & np.isfinite(ref).all(1)
+        agree = np.linalg.norm(pts[ok] - ref[ok], axis=1) * MM
+        assert np.median(agree) < 1.0, f"disagrees with the axis-aligned head by {agree}"
+
+
+def test_axis_aligned(axis_aligned):
+    _, (det, _, err, frame) = axis_aligned
+    assert frame < 5.0 and np.median(err) < 2.5  # an identity holds its head ~3 deg off ICT
+    assert det.views <= 30  # a plain head stays on the fast path: axis views, one refinement
+
+
+def test_cartoon_finds_or_fails_in_one_line(maker):
+    """No human proportions: a detection in the right frame, or one short clear line."""
+    case = _small(maker.make("cartoon", IDENTITY, np.random.default_rng(0)))
+    try:
+        det, _, _, frame = _detect(case)
+    except LandmarkError as exc:
+        assert "\n" not in str(exc) and len(str(exc)) < 160 and "--landmarks" in str(exc)
+    else:
+        assert frame < 30.0 and det.landmarks.valid.sum() >= 300
+
+
+# --- no face ------------------------------------------------------------------------------
+
+def _write_obj(path: Path, v: np.ndarray, f: np.ndarray) -> Path:
+    path.write_text("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in v)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
+    return path
+
+
+def _sphere():
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+def _box():
+    import trimesh
+
+    b = trimesh.creation.box(extents=(20.0, 25.0, 18.0))
+    return np.asarray(b.vertices), np.asarray(b.faces)
+
+
+@pytest.mark.parametrize("shape", [_sphere, _box], ids=["sphere", "box"])
+def test_no_face_is_one_line_exit_3(tmp_path, shape):
+    _write_obj(tmp_path / "thing.obj", *shape())
+    exe = shutil.which("toporig") or str(Path(sys.executable).parent / "toporig")
+    proc = subprocess.run([exe, "landmarks", "thing.obj", "-o", "lm.json", "--preview",
+                           "lm.png"], check=False, cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "COLUMNS": "80"})
+    assert proc.returncode == 3, proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    line = lines[0]
+    print(line)
+    assert len(line) < 160
+    assert line.startswith("error: no face found (tried ") and "--up/--forward" in line
+    assert "--landmarks FILE" in line and "lm.json" in line
+    # the details went to the search log, not the line
+    report = json.loads((tmp_path / "lm.json").read_text())
+    assert report["format"] == "toporig-landmarks-search/1" and "points" not in report
+    assert report["views"] >= 24 and len(report["search"]) >= 24
+    assert (tmp_path / "lm.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --verbose logs every view tried on stderr
+    proc = subprocess.run([exe, "landmarks", "thing.obj", "-o", "lm2.json", "-v"], check=False,
+                          cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3
+    assert proc.stderr.count("landmark search:") >= 24
