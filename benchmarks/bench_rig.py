@@ -1,15 +1,17 @@
 """Whole ``toporig rig`` on a 100k-face head: seconds, peak memory, per-stage breakdown.
 
-    python benchmarks/bench_rig.py [--weights W.safetensors] [--width 128] [--faces 100000]
-                                   [--threads N] [--out bench_rig.json]
+    python benchmarks/bench_rig.py [--model toporig|paper] [--weights W.safetensors]
+                                   [--width 128] [--faces 100000] [--threads N]
+                                   [--out bench_rig.json]
 
 The head is the example identity (``examples/make_example.py``, seed 7: remeshed, warped ICT
 identity with eyeballs, never an ICT file) remeshed to ~``--faces`` triangles, cached under
 ``--work``. Each configuration runs in a fresh child process (load -> landmarks -> network ->
-gaze/mouth -> GLB export -> Khronos validator), which reports its own peak RSS
+gaze/mouth -> GLB export -> Khronos validator; the default model's ``prior`` stage is a row of
+its own), which reports its own peak RSS
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``: torch allocations included, unlike tracemalloc).
-Without ``--weights`` (and no bundled weights) an untrained network of ``--width`` runs: the
-same cost as trained weights of that width. Targets (issue 6): <= 15 s, <= 4 GB.
+Without ``--weights`` the bundled weights of ``--model`` run; without those an untrained paper
+network of ``--width`` (the same cost as trained weights of that width). Targets (issue 6): <= 15 s, <= 4 GB.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ if args["weights"]:
 else:
     w = args["width"]
     net, meta = TopoRigNet(NetworkConfig(width=w, global_width=w, cond_width=w)).eval(), {}
-run = rig_file(Path(args["head"]), Path(args["out"]), net, RigOptions(), meta=meta,
+run = rig_file(Path(args["head"]), Path(args["out"]), net, RigOptions(model=args["model"]), meta=meta,
                validate=args["validate"])
 ru = resource.getrusage(resource.RUSAGE_SELF)
 peak = ru.ru_maxrss * 1024
@@ -64,6 +66,7 @@ def make_head(path: Path, faces: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default="toporig", choices=("toporig", "paper"))
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--width", type=int, default=128, help="untrained width without weights")
     ap.add_argument("--faces", type=int, default=100_000)
@@ -81,10 +84,10 @@ def main() -> None:
     if weights is None:
         from toporig_cli.model.checkpoint import bundled_weights
 
-        weights = bundled_weights() if bundled_weights().is_file() else None
+        weights = bundled_weights(a.model) if bundled_weights(a.model).is_file() else None
     args = {"head": str(head), "out": str(a.work / "rigged.glb"),
             "weights": str(weights) if weights else None, "width": a.width,
-            "threads": a.threads, "validate": not a.no_validate}
+            "threads": a.threads, "validate": not a.no_validate, "model": a.model}
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
     p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(args)], capture_output=True,
                        text=True, env=env)

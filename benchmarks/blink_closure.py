@@ -3,6 +3,9 @@
     python benchmarks/blink_closure.py --data data_cache/build1_lo --split val --limit 12 \
         --weights stage1.safetensors stage2.safetensors [--out blink.json]
 
+Corrective weights (``--model toporig``) run on the prior of each mesh, computed as
+``toporig rig`` does; the bundled untrained ones measure the prior itself.
+
 For each mesh of the split with reliable targets, the stage-2 image pairs are rendered
 (``data.image_pairs``), the eyelid landmarks are detected and lifted onto the lids exactly as
 stage 2 does, and for eyeBlink_L/R the fraction of each lid pair's projected gap that closes
@@ -55,7 +58,8 @@ def main() -> None:
                              reference=coarsened_source(data))
         for rec in records:
             sample = data.load(rec)
-            mesh = training_mesh(sample, data.controls)
+            mesh = training_mesh(sample, data.controls,
+                                 prior=any(n.corrective for n in nets))
             images = mesh_images(mesh, sample, Path(tmp) / rec["id"])
             if images is None:
                 continue

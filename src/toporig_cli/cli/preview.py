@@ -1,10 +1,12 @@
-"""``toporig preview RIGGED.glb -o sheet.png``: a labelled contact sheet of a rig's targets."""
+"""``toporig preview RIGGED.glb [MORE.glb ...] -o sheet.png``: a labelled contact sheet of a rig's
+targets; several rigs stack one row block each, for side-by-side comparison."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 
 from toporig_cli.cli.app import app
@@ -14,12 +16,14 @@ from toporig_cli.errors import InputError
 
 @app.command("preview")
 def preview_cli(
-    rigged: Annotated[Path, typer.Argument(help="A rigged .glb/.gltf (`toporig rig` output).",
-                                           dir_okay=False)],
+    rigged: Annotated[list[Path], typer.Argument(
+        help="Rigged .glb/.gltf files (`toporig rig` output); several stack one block each.",
+        dir_okay=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.",
                                          dir_okay=False)],
     controls: Annotated[str | None, typer.Option(
-        help="Only these targets, comma-separated (names as in the file).")] = None,
+        help="Only these targets, comma-separated (ICT or ARKit-style names; each file shows "
+             "whichever it has).")] = None,
     heatmap: Annotated[bool, typer.Option(
         "--heatmap", help="Colour by displacement magnitude (per-cell maximum in red).")] = False,
     up: Annotated[str | None, typer.Option(help="The head's up axis; searched when not "
@@ -28,9 +32,13 @@ def preview_cli(
     force: Annotated[bool, typer.Option("--force", help="Overwrite the PNG.")] = False,
 ) -> None:
     """Render the neutral and every morph target (weight 1) of RIGGED into one labelled PNG
-    with the CPU renderer, framed on the face (landmarks are detected for the framing).
+    with the CPU renderer, framed on the face (landmarks are detected for the framing). With
+    several rigs (e.g. `toporig rig` and `toporig transfer` of one head) each gets its own
+    block, in the order given.
 
     Example: toporig preview head_rigged.glb -o sheet.png --controls jawOpen,eyeBlink_L
+
+    Compare: toporig preview rigged.glb classical.glb -o compare.png --controls jawOpen
     """
     from toporig_cli.cli.landmarks import parse_axis
     from toporig_cli.core.files import atomic_write_bytes
@@ -39,9 +47,25 @@ def preview_cli(
 
     if output.suffix.lower() != ".png":
         raise InputError(f"{output}: the contact sheet is a .png")
-    check_output(output, force, (rigged,))
-    names = [n.strip() for n in controls.split(",") if n.strip()] if controls else None
-    sheet = glb_contact_sheet(rigged, names, heatmap, parse_axis(up, "--up"),
-                              parse_axis(forward, "--forward"))
+    check_output(output, force, tuple(rigged))
+    names = _with_aliases([n.strip() for n in controls.split(",") if n.strip()]) \
+        if controls else None
+    sheets = [glb_contact_sheet(r, names, heatmap, parse_axis(up, "--up"),
+                                parse_axis(forward, "--forward")) for r in rigged]
+    width = max(s.shape[1] for s in sheets)
+    sheet = np.concatenate([np.pad(s, ((0, 0), (0, width - s.shape[1]), (0, 0)))
+                            for s in sheets])
     atomic_write_bytes(output, encode_png(sheet))
-    console.print(f"{rigged} -> {output} ({sheet.shape[1]}x{sheet.shape[0]})", highlight=False)
+    console.print(f"{', '.join(map(str, rigged))} -> {output} ({sheet.shape[1]}x"
+                  f"{sheet.shape[0]})", highlight=False)
+
+
+def _with_aliases(names: list[str]) -> list[str]:
+    """Requested target names plus their ICT <-> ARKit-style spellings (``toporig rig`` writes
+    ICT names by default, ``toporig transfer`` ARKit-style ones), so one list fits both."""
+    from toporig_cli.controls import BY_NAME
+
+    by_arkit = {c.arkit: n for n, c in BY_NAME.items()}
+    extra = [BY_NAME[n].arkit for n in names if n in BY_NAME]
+    extra += [by_arkit[n] for n in names if n in by_arkit]
+    return list(dict.fromkeys(names + extra))

@@ -71,24 +71,26 @@ def control_list(spec: str) -> tuple[str, ...]:
 _WORKER: dict = {}
 
 
-def load_net(weights: Path | None, device: str):
+def load_net(weights: Path | None, device: str, model: str = "toporig"):
     """``load_weights`` with a clear message when the bundled weights are not installed."""
     from toporig_cli.errors import WeightsError
     from toporig_cli.model.checkpoint import bundled_weights, load_weights
 
-    if weights is None and not bundled_weights().is_file():
-        raise WeightsError(f"the bundled weights are not installed ({bundled_weights()}); "
+    if weights is None and not bundled_weights(model).is_file():
+        raise WeightsError(f"the bundled weights are not installed ({bundled_weights(model)}); "
                            "pass --weights FILE.safetensors")
-    return load_weights(weights, device)
+    return load_weights(weights, device, model)
 
 
-def _init_worker(weights: str | None, device: str, threads: int, verbose: bool = False) -> None:
+def _init_worker(weights: str | None, device: str, threads: int, verbose: bool = False,
+                 model: str = "toporig") -> None:
     import torch
 
     worker_signals()
     set_verbose(verbose)
     torch.set_num_threads(max(1, threads))
-    _WORKER["net"], _WORKER["meta"] = load_net(Path(weights) if weights else None, device)
+    _WORKER["net"], _WORKER["meta"] = load_net(Path(weights) if weights else None, device,
+                                               model)
 
 
 def outputs_of(out: Path, preview: Path | None) -> tuple[Path, ...]:
@@ -140,8 +142,12 @@ def rig_cli(
         f"(`STEM_EXT{OUT_SUFFIX}` when stems repeat).",
         file_okay=False)] = None,
     weights: Annotated[Path | None, typer.Option(
-        help="Weights (.safetensors + .json sidecar); default: the bundled weights.",
+        help="Weights (.safetensors + .json sidecar); default: the bundled weights of --model.",
         dir_okay=False)] = None,
+    model: Annotated[str, typer.Option(
+        help="toporig: ICT's expressions carried onto your vertices by the correspondence "
+             "prior, corrected by the trained network; paper: the paper's network alone "
+             "(reproduction).")] = "toporig",
     landmarks: Annotated[Path | None, typer.Option(
         help="Landmarks JSON (toporig-landmarks/1 or a 478x3 list) instead of detection.",
         dir_okay=False)] = None,
@@ -205,7 +211,9 @@ def rig_cli(
         raise InputError("--landmarks belongs to one head; rig a batch without it")
     if output is not None and output.suffix.lower() not in (".glb", ".gltf"):
         raise InputError(f"{output}: the output must be .glb or .gltf")
-    opts = RigOptions(names=names, gaze=not no_gaze, mouth=not no_mouth,
+    if model not in ("toporig", "paper"):
+        raise InputError(f"--model must be toporig or paper, got {model!r}")
+    opts = RigOptions(model=model, names=names, gaze=not no_gaze, mouth=not no_mouth,
                       replace_mouth=replace_mouth, controls=wanted, gaze_max_deg=limits,
                       landmarks_path=landmarks, device=dev, up=parse_axis(up, "--up"),
                       forward=parse_axis(forward, "--forward"))
@@ -243,7 +251,7 @@ def _single(src: Path, out: Path, preview: Path | None, opts, weights: Path | No
     check_output(out, force, (src,))
     if preview is not None:
         check_output(preview, force, (src, out))
-    net, meta = load_net(weights, dev)
+    net, meta = load_net(weights, dev, opts.model)
     run = rig_checked(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)
     t = run.timings
     stages = ", ".join(f"{k} {v:.1f}s" for k, v in t.items() if k != "total")
@@ -259,7 +267,7 @@ def _single(src: Path, out: Path, preview: Path | None, opts, weights: Path | No
 def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opts,
            weights: Path | None, heatmap: bool, force: bool, dev: str, jobs: int,
            verbose: bool = False) -> None:
-    net_meta = load_net(weights, dev)  # fail once, early, on missing or broken weights
+    net_meta = load_net(weights, dev, opts.model)  # fail once, early, on missing or broken weights
     results: list[dict] = []
     todo = []
     for src, out, prev in zip(paths, outs, previews):
@@ -275,7 +283,7 @@ def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opt
                             "error": str(exc)})
     jobs = max(1, min(jobs, len(todo) or 1))
     threads = max(1, (os.cpu_count() or 1) // jobs)
-    init = (str(weights) if weights else None, dev, threads, verbose)
+    init = (str(weights) if weights else None, dev, threads, verbose, opts.model)
     if jobs == 1:
         import torch
 

@@ -8,8 +8,9 @@ Stages of ``transfer_expressions``:
 2. ``warp``: a thin-plate spline takes the template's landmarks onto the head's aligned ones,
    applied to every template vertex, so the template wraps the head's identity.
 3. ``correspond``: every head vertex takes its closest point on the warped template among
-   triangles whose normal agrees and, around the lip and lid seams, of the same side (upper
-   lip never draws from lower lip), ``prior.surface``.
+   triangles of the same part (skin, eyeballs, teeth, gums/tongue; per connected component),
+   whose normal agrees and, around the lip and lid seams, of the same side (upper lip never
+   draws from lower lip), ``prior.surface``.
 4. ``carry``: the template's deltas, barycentric at that point, mapped back to the head's
    frame.
 
@@ -31,6 +32,7 @@ from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIU
                                      seam_labels)
 from toporig_cli.prior.surface import closest_on_surface, unit_face_normals
 from toporig_cli.prior.template import Template, bundled_template, control_index
+from toporig_cli.prior.transfer import component_groups, mesh_components
 
 CONFIDENCE_CHANNELS: tuple[str, ...] = ("distance", "normal_agreement", "side", "seam_band")
 """Per-vertex confidence features: distance to the matched template point (in tenths of the
@@ -125,7 +127,7 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
     # 3. correspond
     normals = vertex_normals(tv, faces)
-    face, bary, dist, head_side = _correspond(warped, tmpl, tv, normals, tlm, config)
+    face, bary, dist, head_side = _correspond(warped, tmpl, tv, faces, normals, tlm, config)
     # 4. carry
     corners = tmpl.faces[face]
     expr = tmpl.deltas[kidx]
@@ -139,17 +141,24 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
                  face=face, bary=bary)
 
 
-def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, normals: np.ndarray,
-                tlm: np.ndarray, config: PriorConfig
+def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.ndarray,
+                normals: np.ndarray, tlm: np.ndarray, config: PriorConfig
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closest compatible template point of every head vertex: face (V,), bary (V, 3),
-    dist (V,) (template units) and the head vertices' side (V,) in {-1, 0, 1}."""
+    dist (V,) (template units) and the head vertices' side (V,) in {-1, 0, 1}.
+
+    Compatible: the same part (each connected component of the head takes the template part
+    most of its vertices are nearest to, so a separate eyeball never takes lid motion and a lid
+    never takes the eyeball's), and with ``config.sides`` the same lip/lid side."""
     up = np.array([0.0, 1.0, 0.0])
     v = len(tv)
+    head_group = component_groups(tv, mesh_components(faces, v), warped, tmpl.group)
+    tri_group = tmpl.group[tmpl.faces[:, 0]]
     head_lab = np.zeros(v, np.int64)
     tri_lab = np.zeros(len(tmpl.faces), np.int64)
     if config.sides:
         head_lab = seam_labels(tv, tlm, up, MEDIAPIPE_SEAMS, SEAM_RADIUS, SEAM_DEAD_ZONE)
+        head_lab[head_group > 0] = 0
         t_lab = seam_labels(warped, tmpl.anchors.evaluate(warped), up, MEDIAPIPE_SEAMS,
                             SEAM_RADIUS, SEAM_DEAD_ZONE)
         t_lab[tmpl.group > 0] = 0
@@ -158,9 +167,11 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, normals: np.
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
-    for lab in np.unique(head_lab):
-        sel = np.flatnonzero(head_lab == lab)
-        allowed = None if lab == 0 else (tri_lab == lab) | (tri_lab == 0)
+    for g, lab in {(int(g), int(lab)) for g, lab in zip(head_group, head_lab)}:
+        sel = np.flatnonzero((head_group == g) & (head_lab == lab))
+        allowed = tri_group == g
+        if lab and (allowed & ((tri_lab == lab) | (tri_lab == 0))).any():
+            allowed &= (tri_lab == lab) | (tri_lab == 0)
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
                                         config.candidates, config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
