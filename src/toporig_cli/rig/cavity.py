@@ -166,35 +166,46 @@ def sample_points(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 
 def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
-    """Vertex ids of each connected set of boundary edges (edges used by one face), unordered."""
-    import trimesh
-
+    """Vertex ids of each closed loop of boundary edges (edges used by one face), in order
+    along the loop. A vertex where two loops touch ends the walk there (the loop is kept as
+    far as it got)."""
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     uniq, count = np.unique(e, axis=0, return_counts=True)
     edges = uniq[count == 1]
     if len(edges) == 0:
         return []
-    return [np.asarray(c, np.int64) for c in trimesh.graph.connected_components(edges,
-                                                                                min_len=3)]
-
-
-def loop_order(points: np.ndarray, left: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """(M,) order of (M, 3) rim points by angle about their centre in the (left, up) plane (a
-    hole's rim seen from the front is star-shaped about its centre)."""
-    rel = points - points.mean(0)
-    return np.argsort(np.arctan2(rel @ up, rel @ left))
+    nbrs: dict[int, list[int]] = {}
+    for a, b in np.concatenate([edges, edges[:, ::-1]]).tolist():  # boundary edges only
+        nbrs.setdefault(a, []).append(b)
+    seen: set[int] = set()
+    loops = []
+    for start in nbrs:
+        if start in seen:
+            continue
+        loop, prev, cur = [start], -1, start
+        seen.add(start)
+        while True:
+            nxt = [n for n in nbrs[cur] if n != prev and n not in seen]
+            if not nxt:
+                break
+            prev, cur = cur, nxt[0]
+            seen.add(cur)
+            loop.append(cur)
+        if len(loop) >= 3:
+            loops.append(np.asarray(loop, np.int64))
+    return loops
 
 
 def mouth_hole(vertices: np.ndarray, faces: np.ndarray, components: np.ndarray,
-               origin: np.ndarray, width: float, left: np.ndarray, up: np.ndarray
-               ) -> np.ndarray:
+               origin: np.ndarray, width: float, left: np.ndarray) -> np.ndarray:
     """(M,) vertex ids, in order, of the rim of the face surface's hole between the lips (the
-    boundary loop of the largest component whose centre is within a quarter mouth width of the
-    inner-lip midpoint ``origin`` and which is at most 1.5 mouth widths wide), or (0,)."""
+    boundary loop of the largest component whose centre is within half a mouth width of the
+    inner-lip midpoint ``origin``, the rim often lying inside the mouth behind the lips, and
+    which is at most 1.5 mouth widths wide), or (0,)."""
     face_comp = np.argmax(np.bincount(components))
     for ids in boundary_loops(faces):
         p = vertices[ids]
-        if (components[ids[0]] == face_comp and np.linalg.norm(p.mean(0) - origin) < 0.25 * width
+        if (components[ids[0]] == face_comp and np.linalg.norm(p.mean(0) - origin) < 0.5 * width
                 and np.ptp(p @ left) < 1.5 * width):
-            return ids[loop_order(p, left, up)]
+            return ids
     return np.zeros(0, np.int64)

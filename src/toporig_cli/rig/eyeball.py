@@ -22,7 +22,7 @@ import numpy as np
 
 from toporig_cli.core.asset import Material
 from toporig_cli.core.weld import WeldedMesh
-from toporig_cli.rig.cavity import Skin, boundary_loops, loop_order, sample_points
+from toporig_cli.rig.cavity import Skin, boundary_loops, sample_points
 from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes, uv_sphere, vertex_normals
 
 EYEBALL_RADIUS_PER_EYE_WIDTH = 0.45
@@ -167,7 +167,7 @@ def eye_holes(mesh: WeldedMesh, left: np.ndarray, up: np.ndarray, forward: np.nd
     across, of the found landmarks ``face_points`` (N, 3)), wider than tall, above their
     centre and off the midline by more than half its width; per side the widest is kept.
 
-    Returns (centre (3,), loop (M, 3) ordered around the centre, lateral width) per hole.
+    Returns (centre (3,), rim loop (M, 3) in order, lateral width) per hole.
     """
     if len(face_points) < 3:
         return []
@@ -189,5 +189,5 @@ def eye_holes(mesh: WeldedMesh, left: np.ndarray, up: np.ndarray, forward: np.nd
             continue
         side = int(np.sign(off))
         if side not in best or w > best[side][2]:
-            best[side] = (c, p[loop_order(p, left, up)], w)
+            best[side] = (c, p, w)
     return list(best.values())

@@ -402,8 +402,7 @@ def _fitted(parts: list[ExtraPrimitive], fr: MouthFrame, landmarks: LandmarkSet,
 
     loop = list(INNER_LIP_LOOP)
     face, bary = landmarks.face[loop], landmarks.bary[loop]
-    rim = mouth_hole(mesh.vertices, mesh.faces, mesh.components, fr.origin, fr.width, fr.left,
-                     fr.up)
+    rim = mouth_hole(mesh.vertices, mesh.faces, mesh.components, fr.origin, fr.width, fr.left)
 
     def skin_at(delta: np.ndarray | None) -> Skin:
         if delta is None:
