@@ -1,4 +1,5 @@
-"""rig/gaze.py: sphere fit, the App. C rotation, eye finding on ICT, inserted eyeballs."""
+"""rig/gaze.py: sphere fit, the App. C rotation, eye finding on ICT, inserted eyeballs;
+rig/lid_follow.py: ICT's eyeLook lids scaled to the applied angle, kept out of the eye."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _ict_rig import (EYEBALL_NEG_X, EYEBALL_POS_X, ict_detected_landmarks, ict_landmarks,
-                      ict_neutral, ict_welded, random_rotation)
+from _ict_rig import (EYEBALL_NEG_X, EYEBALL_POS_X, ict_delta, ict_detected_landmarks,
+                      ict_landmark68, ict_landmarks, ict_neutral, ict_welded, random_rotation)
 
 from toporig_cli.controls import GAZE
 from toporig_cli.core.asset import Asset, Primitive
@@ -16,6 +17,7 @@ from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.gaze import (DEFAULT_GAZE_MAX_DEG, find_eyes, fit_sphere, gaze_rotation,
                                   gaze_targets, eye_gaze_targets, parse_gaze_max_deg,
                                   rotation_between)
+from toporig_cli.rig.lid_follow import ICT_EYELOOK_DEG, lid_follow_targets, lid_penetration
 from toporig_cli.rig.procedural_mouth import uv_sphere
 
 UP = np.array([0.0, 1.0, 0.0])
@@ -206,3 +208,80 @@ def test_source_iris_colors_from_vertex_colors():
     from toporig_cli.rig.gaze import source_iris_colors
     got = source_iris_colors({"vertex_colors": vc}, faces, lm)
     assert list(got) == [0] and np.allclose(got[0], (1, 0, 0, 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# Lid follow (rig/lid_follow.py) with ICT's own eyeLook deltas.
+
+def _welded_delta(ict_dir: Path, mesh, name: str) -> np.ndarray:
+    d = np.zeros_like(mesh.vertices)
+    d[mesh.corner_maps[0]] = ict_delta(ict_dir, name)
+    return d
+
+
+def test_ict_eyelook_angle_is_the_upper_lid_turn_in_eyelookdown(ict_dir: Path):
+    v, _ = ict_neutral(ict_dir)
+    lm68 = ict_landmark68(ict_dir)
+    for side, ball, lid in (("L", EYEBALL_POS_X[:770], (43, 44)), ("R", EYEBALL_NEG_X[:770], (37, 38))):
+        c, _, _ = fit_sphere(v[ball])
+        ids = lm68[list(lid)]
+        x0 = v[ids].mean(0) - c
+        x1 = (v[ids] + ict_delta(ict_dir, f"eyeLookDown_{side}")[ids]).mean(0) - c
+        turn = np.degrees(np.arctan2(x0[1], x0[2]) - np.arctan2(x1[1], x1[2]))
+        assert abs(turn - ICT_EYELOOK_DEG) < 0.5, turn  # measured 24.8 deg
+
+
+def _check_lid_follow(ict_dir: Path, mesh, eyes, limits: dict[str, float]) -> dict:
+    skin = {n: _welded_delta(ict_dir, mesh, n) for n in GAZE}
+    out = lid_follow_targets(skin, eyes, mesh.vertices, UP, FWD, limits)
+    assert sorted(out) == sorted(GAZE)
+    eye_ids = np.concatenate([e.vertices for e in eyes])
+    report = {}
+    for name, d in out.items():
+        assert d.shape == mesh.vertices.shape and d.dtype == np.float32
+        assert not d[eye_ids].any()  # eyeballs stay rigid: only the rotation moves them
+        eye = next(e for e in eyes if e.suffix == name[-2:])
+        raw = skin[name] * (limits[name[len("eyeLook"):-2].lower()] / ICT_EYELOOK_DEG)
+        raw[eye_ids] = 0
+        before = lid_penetration(raw, eye, mesh.vertices, UP, FWD, limits, name)
+        after = lid_penetration(d, eye, mesh.vertices, UP, FWD, limits, name)
+        assert after < 1e-6, (name, after)
+        moving = np.linalg.norm(raw, axis=1) > 0.05
+        same = np.linalg.norm(d - raw, axis=1) < 1e-6
+        report[name] = (before, after, float(same[moving].mean()))
+    return report
+
+
+def test_lid_follow_on_ict_eyes(ict_dir: Path):
+    """ICT's eyeballs: the lids move by ICT's deltas times applied / ICT angle (1.2x for a
+    30 deg look down), never into the turned eye. Scaled alone, the turned cornea would cut
+    0.08-0.10 radii (1.2-1.6 mm) into the lids and occlusion layer; pushed out, 0; about 90%
+    of the moving vertices keep the scaled ICT motion exactly."""
+    mesh = ict_welded(ict_dir)
+    eyes = find_eyes(mesh, ict_landmarks(ict_dir, mesh))
+    report = _check_lid_follow(ict_dir, mesh, eyes, DEFAULT_GAZE_MAX_DEG)
+    print({k: tuple(round(x, 4) for x in v) for k, v in report.items()})
+    assert min(v[2] for v in report.values()) > 0.85
+    assert min(v[0] for v in report.values()) > 0.02  # there was something to push
+    d = lid_follow_targets({"eyeLookDown_L": _welded_delta(ict_dir, mesh, "eyeLookDown_L")},
+                           eyes, mesh.vertices, UP, FWD, {"down": 12.5})["eyeLookDown_L"]
+    ref = _welded_delta(ict_dir, mesh, "eyeLookDown_L")
+    lid = np.argmax(np.linalg.norm(ref, axis=1))
+    np.testing.assert_allclose(d[lid], 0.5 * ref[lid], rtol=1e-5)  # half the angle, half the lid
+
+
+def test_lid_follow_with_inserted_eyeballs(ict_dir: Path):
+    """ICT without its eyeballs: inserted balls, ICT's lid deltas; at a wide 40 deg look the
+    scaled lids would cut into the turned ball and are pushed out of it."""
+    v, f = ict_neutral(ict_dir)
+    eyeball = np.zeros(len(v), bool)
+    eyeball[EYEBALL_POS_X] = eyeball[EYEBALL_NEG_X] = True
+    mesh = weld(Asset(path=Path("noeyes.obj"), format="obj",
+                      primitives=[Primitive(positions=v, triangles=f[~eyeball[f].any(1)])]))
+    lm = ict_landmarks(ict_dir, ict_welded(ict_dir))
+    lm.face[:] = -1
+    eyes = find_eyes(mesh, lm)
+    assert all(e.fused and e.extras for e in eyes)
+    report = _check_lid_follow(ict_dir, mesh, eyes, {k: 40.0 for k in DEFAULT_GAZE_MAX_DEG})
+    print({k: tuple(round(x, 4) for x in v) for k, v in report.items()})
+    assert max(v[0] for v in report.values()) > 0  # the push had work to do

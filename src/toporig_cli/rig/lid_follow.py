@@ -1,0 +1,139 @@
+"""Lids follow the gaze: ICT's eyeLook skin deltas, scaled to the rotation the rig applies.
+
+The prior carries ICT's 8 eyeLook shapes onto the head as (V, 3) skin deltas at ICT's own
+angle. The eyeball turns by ``--gaze-max-deg`` at weight 1 (``rig.gaze``), so the lid motion is
+scaled linearly by applied angle / ``ICT_EYELOOK_DEG``; the eyeball's own vertices get no skin
+motion (they turn rigidly); and no lid vertex that was outside the eye at neutral ends inside
+the turned eye at full weight: offenders are pushed out radially to the eye's surface.
+
+The eye's surface in a direction w from its centre is the largest distance among the eye's
+points (its welded layers and added parts) whose directions are nearest w (``SURFACE_K``), so
+a cornea bulge counts and turns with the eye.
+
+Dimension letters: V welded vertices, n candidate lid vertices, m eye points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from toporig_cli.rig.gaze import DEFAULT_GAZE_MAX_DEG, Eye, gaze_targets
+
+ICT_EYELOOK_DEG = 25.0
+"""The gaze angle ICT's eyeLook shapes stand for at weight 1. ICT moves no eyeball vertex in
+them, so it is read off the lids: in eyeLookDown the upper-lid margin (68-landmarks 37/38 and
+43/44) turns 24.8 deg about the fitted eyeball centre, and the upper lid follows the globe
+about 1:1 in downgaze. The other shapes are taken at the same angle; their lids then follow
+with the gains human lids show (eyeLookUp: upper lid 12.1 deg, gain 0.5; In/Out: lids shift
+7-8 deg sideways, gain 0.3)."""
+SURFACE_K = 8
+NEIGHBOURHOOD = 1.6
+"""Lid vertices are checked within this many eyeball radii of the centre."""
+INSIDE_TOLERANCE = 0.02
+"""Vertices deeper than this (in radii) inside the eye at neutral are behind it (a socket, an
+occlusion layer) and are not pushed."""
+
+
+def _surface(points: np.ndarray, center: np.ndarray):
+    rel = points - center
+    dist = np.linalg.norm(rel, axis=1)
+    tree = cKDTree(rel / np.maximum(dist, 1e-12)[:, None])
+    k = min(SURFACE_K, len(points))
+
+    def radius(dirs: np.ndarray) -> np.ndarray:
+        _, idx = tree.query(dirs, k=k)
+        return dist[np.asarray(idx).reshape(len(dirs), k)].max(1)
+
+    return radius
+
+
+def eye_points(eye: Eye, vertices: np.ndarray) -> np.ndarray:
+    """(m, 3) everything that turns with the eye: its welded vertices and added parts."""
+    return np.concatenate([vertices[eye.vertices]] + [x.positions for x in eye.extras])
+
+
+def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
+                       vertices: np.ndarray, up: np.ndarray, forward: np.ndarray,
+                       max_deg: dict[str, float] | None = None, *,
+                       ict_deg: float = ICT_EYELOOK_DEG,
+                       rigid: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The skin motion of each eyeLook control.
+
+    Args:
+        skin_deltas: {"eyeLookDown_L": (V, 3), ...} ICT's eyeLook deltas carried onto the head
+            (at ICT's angle ``ict_deg``); missing controls get no skin motion.
+        eyes: the head's eyes (``gaze.find_eyes``); each control's lids are kept out of the
+            eye on its side, turned as ``gaze.gaze_targets`` turns it.
+        vertices: (V, 3) welded neutral positions.
+        up, forward: (3,) head axes.
+        max_deg: the applied angles ({"up", "down", "in", "out"}, as ``--gaze-max-deg``).
+        rigid: (r,) more welded ids without skin motion (e.g. the input's teeth).
+    Returns:
+        {control: (V, 3) float32 skin deltas}: scaled by applied / ICT angle, zero on every
+        eye's vertices and ``rigid``, lids pushed out of the turned eye.
+    """
+    limits = {**DEFAULT_GAZE_MAX_DEG, **(max_deg or {})}
+    v = np.asarray(vertices, float)
+    still = [e.vertices for e in eyes] + ([np.asarray(rigid, np.int64)] if rigid is not None
+                                          else [])
+    still_ids = np.unique(np.concatenate(still)) if still else np.zeros(0, np.int64)
+    by_side = {e.suffix: e for e in eyes}
+    out = {}
+    for name, delta in skin_deltas.items():
+        word = name[len("eyeLook"):-2].lower()
+        d = np.asarray(delta, float) * (limits[word] / ict_deg)
+        d[still_ids] = 0.0
+        eye = by_side.get(name[-2:])
+        if eye is not None:
+            _push_out(d, eye, v, up, forward, limits, name, still_ids)
+        out[name] = d.astype(np.float32)
+    return out
+
+
+def _clearance(d: np.ndarray, eye: Eye, v: np.ndarray, up: np.ndarray, forward: np.ndarray,
+               limits: dict[str, float], name: str, still_ids: np.ndarray):
+    """Candidate lid vertices near the eye (n,), their unit directions after the motion (n, 3),
+    their gaps to the eye's surface at neutral and to the turned eye after it (n,) each, and
+    the turned surface's radius function."""
+    c, r = eye.center, eye.radius
+    pts = eye_points(eye, v)
+    turn = gaze_targets(pts, c, r, eye.iris_center, up, forward, limits, side=eye.side)[name]
+    neutral, turned = _surface(pts, c), _surface(pts + turn, c)
+    cand = np.setdiff1d(np.flatnonzero(np.linalg.norm(v - c, axis=1) < NEIGHBOURHOOD * r),
+                        still_ids)
+    rel0 = v[cand] - c
+    rel1 = rel0 + d[cand]
+    n0, n1 = np.linalg.norm(rel0, axis=1), np.linalg.norm(rel1, axis=1)
+    w0, w1 = rel0 / np.maximum(n0, 1e-12)[:, None], rel1 / np.maximum(n1, 1e-12)[:, None]
+    gap0 = n0 - neutral(w0) if len(cand) else n0
+    gap1 = n1 - turned(w1) if len(cand) else n1
+    return cand, w1, gap0, gap1, turned
+
+
+def _push_out(d: np.ndarray, eye: Eye, v: np.ndarray, up: np.ndarray, forward: np.ndarray,
+              limits: dict[str, float], name: str, still_ids: np.ndarray) -> None:
+    """Move, in place, the lid vertices of ``d`` (V, 3) that end inside the turned eye."""
+    if len(eye_points(eye, v)) < 4:
+        return
+    cand, w1, gap0, gap1, turned = _clearance(d, eye, v, up, forward, limits, name, still_ids)
+    need = np.minimum(gap0, 0.0)
+    bad = (gap0 >= -INSIDE_TOLERANCE * eye.radius) & (gap1 < need)
+    if bad.any():
+        target = eye.center + w1[bad] * (turned(w1[bad]) + need[bad])[:, None]
+        d[cand[bad]] = target - v[cand[bad]]
+
+
+def lid_penetration(skin_deltas: np.ndarray, eye: Eye, vertices: np.ndarray, up: np.ndarray,
+                    forward: np.ndarray, max_deg: dict[str, float] | None, name: str
+                    ) -> float:
+    """How deep (in eyeball radii) the deepest vertex that was outside the eye at neutral ends
+    inside the eye turned for ``name`` under (V, 3) ``skin_deltas`` (0: none inside)."""
+    limits = {**DEFAULT_GAZE_MAX_DEG, **(max_deg or {})}
+    _, _, gap0, gap1, _ = _clearance(np.asarray(skin_deltas, float), eye,
+                                     np.asarray(vertices, float), up, forward, limits, name,
+                                     eye.vertices)
+    depth = np.maximum(-gap1[gap0 >= 0], 0.0)
+    return float(depth.max() / eye.radius) if depth.size else 0.0
