@@ -177,7 +177,7 @@ def _json_edit(doc: dict, blob: bytes, rng: random.Random) -> tuple[str, str]:
             doc["materials"][0].setdefault("pbrMetallicRoughness", {})[spot] = (
                 [val, 1, 1, 1] if spot == "baseColorFactor" else val)
         return "non-finite values", f"{spot}={val}"
-    paths = list(_json_paths(doc))
+    paths = list(json_paths(doc, items=8))
     where = rng.choice(paths)
     val = rng.choice([-1, 10**9, "x", None, [], {}, 1.5, True, [1, 2], {"a": 1}, 0])
     node_ = doc
@@ -187,15 +187,16 @@ def _json_edit(doc: dict, blob: bytes, rng: random.Random) -> tuple[str, str]:
     return "random JSON value", f"{'/'.join(map(str, where))}={val!r}"[:80]
 
 
-def _json_paths(obj, prefix=()):
+def json_paths(obj, prefix: tuple = (), items: int | None = None) -> Iterator[tuple]:
+    """Every key path into a JSON value (the first ``items`` of each list, if given)."""
     if isinstance(obj, dict):
         for k, v in obj.items():
             yield prefix + (k,)
-            yield from _json_paths(v, prefix + (k,))
+            yield from json_paths(v, prefix + (k,), items)
     elif isinstance(obj, list):
-        for i, v in enumerate(obj[:8]):
+        for i, v in enumerate(obj[:items]):
             yield prefix + (i,)
-            yield from _json_paths(v, prefix + (i,))
+            yield from json_paths(v, prefix + (i,), items)
 
 
 def json_lie(rng: random.Random, data: bytes) -> tuple[str, str, bytes]:

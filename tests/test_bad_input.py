@@ -21,6 +21,9 @@ from toporig_cli.core.weld import weld
 from toporig_cli.errors import InputError, MeshFormatError, UnsupportedFeature
 from toporig_cli.io import MAX_INPUT_BYTES, load_asset
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from fuzz_mutants import json_paths, read_glb, write_glb  # noqa: E402
+
 TRI_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n"
 
 
@@ -491,17 +494,6 @@ def test_cli_validate_good_file_passes(tmp_path, capsys, monkeypatch):
 
 # --- robustness: random damage never escapes as an untyped exception ---------------------
 
-def _json_paths(obj, prefix=()):
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield prefix + (k,)
-            yield from _json_paths(v, prefix + (k,))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            yield prefix + (i,)
-            yield from _json_paths(v, prefix + (i,))
-
-
 def test_damaged_json_gives_typed_errors(tmp_path):
     import random
 
@@ -510,7 +502,7 @@ def test_damaged_json_gives_typed_errors(tmp_path):
 
     src = make_glb(tmp_path, "f.gltf", binary=False, existing_target=True, skin=True)
     original = json.loads(src.read_text())
-    paths = [p for p in _json_paths(original) if p[0] != "buffers"]
+    paths = [p for p in json_paths(original) if p[0] != "buffers"]
     values = [-1, 10**9, "x", None, [], {}, 1.5, True, [1, 2], {"a": 1}, 0]
     rng = random.Random(0)
     for _ in range(150):
@@ -560,16 +552,10 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 def _glb_with(tmp_path: Path, name: str, edit) -> Path:
     """examples/head.glb with its JSON edited."""
-    data = (EXAMPLES / "head.glb").read_bytes()
-    jlen = struct.unpack_from("<I", data, 12)[0]
-    doc = json.loads(data[20:20 + jlen])
+    doc, blob = read_glb((EXAMPLES / "head.glb").read_bytes())
     edit(doc)
-    js = json.dumps(doc).encode()
-    js += b" " * (-len(js) % 4)
-    rest = data[20 + jlen:]
     p = tmp_path / name
-    p.write_bytes(struct.pack("<4sII", b"glTF", 2, 20 + len(js) + len(rest))
-                  + struct.pack("<II", len(js), 0x4E4F534A) + js + rest)
+    p.write_bytes(write_glb(doc, blob))
     return p
 
 

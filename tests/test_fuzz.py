@@ -31,19 +31,15 @@ def subset() -> tuple[Mutant, ...]:
     return tuple(m for c in CLASSES for m in picked[c])
 
 
-def _main(args: list[str], capsys, monkeypatch) -> tuple[int, str]:
+def _run(args: list[str], capsys, monkeypatch) -> tuple[int, str]:
     """``main()`` in-process: (exit code, stderr); an escaping exception is a traceback."""
-    from toporig_cli.cli.app import main
+    from test_bad_input import _main
 
-    monkeypatch.setattr(sys, "argv", ["toporig", *args])
-    code = 0
     try:
-        main()
-    except SystemExit as exc:
-        code = int(exc.code or 0)
+        code, _, err = _main(args, capsys, monkeypatch)
     except Exception as exc:  # noqa: BLE001 - what the console script would print
         return 70, f"Traceback (in-process): {type(exc).__name__}: {exc}"
-    return code, capsys.readouterr().err
+    return code, err
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +85,7 @@ def test_mutant_answered_cleanly(m, tmp_path, capsys, monkeypatch, landmarks):
     before = hashes(mesh.parent, m.files)
     lm = landmarks(m.seed)
     capsys.readouterr()
-    code, err = _main(["rig", str(mesh), "-o", str(out), *CHEAP, "--landmarks", str(lm)],
+    code, err = _run(["rig", str(mesh), "-o", str(out), *CHEAP, "--landmarks", str(lm)],
                       capsys, monkeypatch)
     errors = (int(validate_gltf(out)["issues"]["numErrors"]) if code == 0 and out.is_file()
               else None)

@@ -122,6 +122,10 @@ def load_asset(path: str | os.PathLike, max_bytes: int | None = None) -> Asset:
                                   "is corrupt or holds values float32 cannot represent") from None
         except RecursionError:
             raise MeshFormatError(f"{p}: structure nested too deeply to read") from None
+        except (OverflowError, ValueError, IndexError, KeyError, TypeError) as exc:
+            # A reader met data it did not foresee: still the file's fault, still one line.
+            raise MeshFormatError(f"{p}: malformed {suffix[1:].upper()} file "
+                                  f"({type(exc).__name__}: {exc})") from None
     return asset
 
 
