@@ -6,12 +6,18 @@ path) and searched (the CLI default), the 512x512 render alone, and peak memory;
 median landmark disagreement over the 24 axis-aligned rotations of the 10k head (mm at a
 240 mm head height; ICT units are cm and its chin-to-crown height is 22.3 cm).
 
+Before/after a change: run it once with ``PYTHONPATH`` on the old ``src`` (e.g. ``git archive
+OLD src | tar -x -C /tmp/old``) and once on the new, with ``--out`` each time; ``--compare``
+prints both side by side (benchmarks/results/bench_landmarks.md).
+
 Run: python benchmarks/bench_landmarks.py [--ict PATH] [--skip-1m] [--rotations N]
+                                          [--out RESULT.json --label NAME] [--compare A B]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import sys
 import time
@@ -54,17 +60,42 @@ def timed(fn, repeat: int = 2) -> tuple[float, object]:
     return best, out
 
 
+def compare(paths: list[str]) -> str:
+    """Markdown table of several ``--out`` results (one column pair per result)."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    head = "| faces | " + " | ".join(f"{r['label']} known s | {r['label']} search s"
+                                      for r in runs) + " |"
+    lines = [head, "|---:|" + "---:|---:|" * len(runs)]
+    for i, row in enumerate(runs[0]["sizes"]):
+        lines.append(f"| {row['faces']} | " + " | ".join(
+            f"{r['sizes'][i]['known_s']:.2f} | {r['sizes'][i]['search_s']:.2f}" for r in runs)
+            + " |")
+    lines.append("")
+    lines += [f"- {r['label']}: {r['rotations']['count']} axis-aligned rotations of the "
+              f"{r['rotations']['faces']}-face head, median landmark disagreement "
+              f"{r['rotations']['median_mm']:.2f} mm (worst rotation "
+              f"{r['rotations']['worst_median_mm']:.2f} mm, worst p90 "
+              f"{r['rotations']['worst_p90_mm']:.2f} mm)" for r in runs]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ict", default=None)
     ap.add_argument("--skip-1m", action="store_true")
     ap.add_argument("--rotations", type=int, default=24)
+    ap.add_argument("--out", default=None, help="write the figures as JSON")
+    ap.add_argument("--label", default="this", help="name of the code measured")
+    ap.add_argument("--compare", nargs="+", default=None, help="--out files to tabulate")
     args = ap.parse_args()
+    if args.compare:
+        print(compare(args.compare))
+        return
     from scipy.spatial.transform import Rotation
 
     v0, f0 = read_obj(find_ict(args.ict) / "generic_neutral_mesh.obj")
     sizes = [10_000, 100_000] + ([] if args.skip_1m else [1_000_000])
-    heads = {}
+    heads, rows = {}, []
     print(f"{'faces':>9} {'known s':>8} {'search s':>9} {'render s':>9} {'peak MiB':>9}")
     for n in sizes:
         v, f = resize_mesh(v0, f0, n)
@@ -77,6 +108,8 @@ def main() -> None:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(f"{len(f):>9} {t_known:>8.2f} {t_search:>9.2f} {t_render:>9.3f} {peak:>9.0f}",
               flush=True)
+        rows.append({"faces": len(f), "known_s": t_known, "search_s": t_search,
+                     "render_s": t_render, "peak_mib": peak})
 
     v, f = heads[10_000]
     ref = detect_landmarks(v, f, up=UP, forward=FWD).points
@@ -90,6 +123,12 @@ def main() -> None:
     print(f"{len(meds)} axis-aligned rotations of the {len(f)}-face head: median landmark "
           f"disagreement {np.median(meds):.2f} mm (worst rotation {max(meds):.2f} mm, "
           f"worst p90 {max(p90s):.2f} mm)")
+    if args.out:
+        Path(args.out).write_text(json.dumps({
+            "label": args.label, "sizes": rows,
+            "rotations": {"count": len(meds), "faces": len(f),
+                          "median_mm": float(np.median(meds)), "worst_median_mm": max(meds),
+                          "worst_p90_mm": max(p90s)}}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

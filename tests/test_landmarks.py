@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks import (detect_blendshapes, detect_landmarks, detect_landmarks_full,
                                    evaluate_anchors, load_landmarks_file, template_landmarks)
-from toporig_cli.landmarks.orient import similarity_fit
+from toporig_cli.landmarks.fit import similarity_fit
 
 MM = 240.0 / 22.3
 """mm per ICT unit at a 240 mm head height."""

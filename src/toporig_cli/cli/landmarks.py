@@ -70,9 +70,9 @@ def landmarks_cli(
     from toporig_cli.core.files import atomic_write_bytes, atomic_write_text
     from toporig_cli.core.weld import weld
     from toporig_cli.io import load_asset
-    from toporig_cli.landmarks.pipeline import (asset_shading, detect_asset_landmarks, encode_png,
-                                                landmarks_json_text, preview_image, search_report,
-                                                search_sheet)
+    from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks, encode_png
+    from toporig_cli.landmarks.report import (landmarks_json_text, preview_image, search_report,
+                                              search_sheet)
 
     set_verbose(verbose)
     up_v, fwd_v = parse_axis(up, "--up"), parse_axis(forward, "--forward")

@@ -15,13 +15,9 @@ Search, in phases that stop as soon as a candidate fits well (``GOOD_RESIDUAL``)
    for busts and bodies whose face is small in the view (sensitive detector, headlight and
    key light).
 
-Scoring: every detection is lifted onto the surface and scored by a similarity fit of the lifted
-3D landmarks to MediaPipe's canonical template (``detect.template_landmarks``): the residual
-relative to the template's size, plus ``SYMMETRY_WEIGHT`` x the left/right asymmetry as a
-tie-breaker, plus a penalty for landmarks that did not land. Candidates are ranked by the
-residual of the best ``CORE_FRACTION`` of the points after a refit on them, so a turned face
-whose far-side contour landed on the wrong surface still gives the right frame (a partial
-detection as a seed). Detector confidence is not used: on a cartoon head a side view can
+Scoring (``fit``): every detection is lifted onto the surface and fitted to MediaPipe's
+canonical face; candidates are ranked by the core fit (``FitScore.rank``), so a partial
+detection of a turned face is a seed. Detector confidence is not used: on a cartoon head a side view can
 out-score the front, but its lifted points do not fit a face (a profile fits at ~0.3-0.7, a
 frontal ICT face at ~0.1).
 
@@ -35,12 +31,12 @@ of an axis-aligned one is snapped to it.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from toporig_cli.landmarks.detect import (FaceDetector, mirror_index, shared_detector,
-                                          template_landmarks)
+from toporig_cli.landmarks.detect import FaceDetector, shared_detector
+from toporig_cli.landmarks.fit import MIN_FIT_POINTS, FitScore, score_landmarks
 from toporig_cli.landmarks.lift import lift_pixels
 from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh, head_frame,
                                           render, shade)
@@ -49,14 +45,12 @@ from toporig_cli.landmarks.shading import STYLES
 log = logging.getLogger(__name__)
 
 SEARCH_SIZE = 256
-SYMMETRY_WEIGHT = 0.25
 REFINE_STEPS = 3
 """At most this many re-renders per refined candidate (it stops when the frame settles)."""
 SETTLED_DEG = 1.0
 REFINE_CANDIDATES = 3
 DISTINCT_DEG = 25.0
 """Candidates whose frames differ by less than this are the same candidate."""
-CORE_FRACTION = 0.7
 TURNS = ((35.0, 0.0), (-35.0, 0.0), (0.0, 30.0), (0.0, -30.0), (70.0, 0.0), (-70.0, 0.0))
 """(yaw, pitch) degrees of the turned views around a seed frame."""
 BLIND_TURNS = ((45.0, 0.0), (-45.0, 0.0))
@@ -67,8 +61,6 @@ bust's or a body's head is once the frame is upright (MediaPipe's face detector 
 image, so a small face needs a crop, not more pixels)."""
 FOCUS_MARGIN = 1.6
 """Refinement views are framed on the candidate's landmarks with this margin."""
-MIN_FIT_POINTS = 200
-"""A detection must lift at least this many of the 468 face points to be scored."""
 GOOD_RESIDUAL = 0.15
 """A candidate fitting the template this well ends the roll search for its forward axis (and
 the search at larger sizes). ICT heads fit at ~0.10."""
@@ -81,78 +73,6 @@ SNAP_DEG = 3.0
 """A refined frame this close to an axis-aligned one is snapped to it."""
 AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
                 np.float64)
-
-
-def similarity_fit(src: np.ndarray, dst: np.ndarray
-                   ) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares similarity ``dst ~ s * R @ src + t`` (Umeyama) of points (N, 3) -> (s, R
-    (3, 3) proper rotation, t (3,))."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    cov = b.T @ a / len(src)
-    u, sig, vt = np.linalg.svd(cov)
-    d = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        d[2] = -1.0
-    rot = u @ np.diag(d) @ vt
-    var = (a ** 2).sum() / len(src)
-    s = float((sig * d).sum() / var) if var > 0 else 1.0
-    return s, rot, mu_d - s * rot @ mu_s
-
-
-@dataclass
-class FitScore:
-    """How well lifted landmarks fit the template.
-
-    Attributes:
-        residual: RMS fit residual / template RMS radius (dimensionless).
-        symmetry: RMS left/right asymmetry of the fitted points / template RMS radius.
-        score: residual + SYMMETRY_WEIGHT * symmetry + missing-point penalty (lower is
-            better; inf if unusable).
-        scale, rotation, translation: the similarity mapping template -> world, refitted on
-            the core points.
-        count: number of face points used.
-        core: RMS residual of the best ``CORE_FRACTION`` of the points after the refit.
-        rank: ``score`` with ``core`` in place of ``residual``: how candidates are ranked.
-    """
-
-    residual: float
-    symmetry: float
-    score: float
-    scale: float = 1.0
-    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    count: int = 0
-    core: float = np.inf
-    rank: float = np.inf
-
-
-def score_landmarks(points: np.ndarray) -> FitScore:
-    """Score lifted points (478, 3) (NaN where missing) against the template."""
-    tmpl = template_landmarks()[:468]
-    pts = points[:468]
-    ok = np.isfinite(pts).all(1)
-    if ok.sum() < MIN_FIT_POINTS:
-        return FitScore(np.inf, np.inf, np.inf, count=int(ok.sum()))
-    s, rot, t = similarity_fit(tmpl[ok], pts[ok])
-    if not s > 0:
-        return FitScore(np.inf, np.inf, np.inf, count=int(ok.sum()))
-    radius = float(np.sqrt(((tmpl - tmpl.mean(0)) ** 2).sum(1).mean()))
-    dist = np.linalg.norm((pts - t) @ rot / s - tmpl, axis=1)  # in the template frame
-    residual = float(np.sqrt((dist[ok] ** 2).mean())) / radius
-    core = ok & (dist <= np.quantile(dist[ok], CORE_FRACTION))
-    s, rot, t = similarity_fit(tmpl[core], pts[core])
-    if not s > 0:
-        return FitScore(np.inf, np.inf, np.inf, count=int(ok.sum()))
-    local = (pts - t) @ rot / s  # world -> template frame, (468, 3)
-    core_res = float(np.sqrt(((local[core] - tmpl[core]) ** 2).sum(1).mean())) / radius
-    mirror = mirror_index()[:468]
-    both = ok & ok[mirror]
-    asym = local[mirror] * np.array([-1.0, 1.0, 1.0]) - local
-    symmetry = float(np.sqrt((asym[both] ** 2).sum(1).mean())) / radius if both.any() else np.inf
-    missing = 0.5 * (1.0 - ok.mean())  # missing points count against the candidate
-    return FitScore(residual, symmetry, residual + SYMMETRY_WEIGHT * symmetry + missing, s, rot,
-                    t, int(ok.sum()), core_res, core_res + SYMMETRY_WEIGHT * symmetry + missing)
 
 
 @dataclass

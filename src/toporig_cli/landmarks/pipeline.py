@@ -3,16 +3,18 @@
 ``detect_landmarks`` stages:
 
 1. Frame: the given (up, forward), or ``orient.find_orientation``'s search.
-2. Frontal view: the whole mesh framed at ``FRONT_SIZE`` px; if no face is found there, the
-   top-centre crops are tried; a face spanning under ``REFRAME_BELOW`` of the image is rendered
-   again framed on it.
+2. Frontal view: the whole mesh framed at ``FRONT_SIZE`` px, shaded in the style that showed
+   the face to the search; if no face is found there, the top-centre crops, the other shading
+   styles, the sensitive detector and a view framed on the search's landmarks are tried; a face
+   spanning under ``REFRAME_BELOW`` of the image is rendered again framed on it.
 3. Side views yawed by ``SIDE_YAWS`` degrees, framed on the frontal landmarks, at ``SIDE_SIZE``.
 4. Lifting (``lift``): per view, rays through the 2D landmarks give face id + barycentrics on
    the given ``faces``; misses, grazing hits and hits whose depth disagrees with MediaPipe's own
    depth are flagged. Each landmark takes the eligible view that sees it most squarely
    (``lift.combine_views``); its confidence is that view's |cos(ray, triangle normal)|.
 5. Checks: at least ``MIN_FOUND`` landmarks, and a template fit residual under
-   ``orient.MAX_RESIDUAL``; otherwise LandmarkError says what was tried.
+   ``orient.MAX_RESIDUAL``; otherwise a LandmarkError of one short line (what failed, what to
+   do); the views tried go to the debug log and ride on the error (``details``, ``views``).
 
 Head height is the mesh's extent along ``up`` (the whole mesh, neck and shoulders included), in
 the input's units.
@@ -20,7 +22,6 @@ the input's units.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -30,8 +31,9 @@ import numpy as np
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.detect import FaceDetector, shared_detector, template_landmarks
 from toporig_cli.landmarks.lift import Lift, combine_views, lift_pixels, side_eligibility
+from toporig_cli.landmarks.fit import score_landmarks
 from toporig_cli.landmarks.orient import (MAX_RESIDUAL, SMALL_FACE_CROPS, detect_cropped,
-                                          find_orientation, score_landmarks, styled)
+                                          find_orientation, styled)
 from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh, head_frame,
                                           render, shade)
 from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet
@@ -288,80 +290,6 @@ def asset_shading(asset: Asset, welded: WeldedMesh) -> dict:
     return out
 
 
-def preview_image(detection: LandmarkDetection, scale: int = 2) -> np.ndarray:
-    """The frontal render (re-rendered at ``scale`` x its size) with the lifted landmarks drawn: green dots
-    (brighter = more frontal hit), red crosses at the 2D detections of landmarks not found.
-    Returns (H, W, 3) uint8 RGB."""
-    import cv2
-
-    cam = detection.front.camera
-    if detection.target is not None and scale != 1:
-        big = cam.resized(cam.width * scale, cam.height * scale)
-        rgb = render(None, None, big, target=detection.target, **(detection.shading or {})).rgb
-    else:
-        rgb = cv2.resize(detection.front.rgb, None, fx=scale, fy=scale,
-                         interpolation=cv2.INTER_LINEAR)
-    img = np.ascontiguousarray(rgb[:, :, ::-1])
-    lm = detection.landmarks
-    pix = detection.front.camera.project(np.nan_to_num(lm.points)) * scale
-    for (u, v), ok, conf in zip(pix, lm.valid, lm.confidence):
-        if ok and np.isfinite(u) and np.isfinite(v):
-            g = int(140 + 115 * conf)
-            cv2.circle(img, (int(round(u)), int(round(v))), max(1, scale), (0, g, 0), -1,
-                       lineType=cv2.LINE_AA)
-    for (u, v) in detection.front_pixels[~lm.valid] * scale:
-        cv2.drawMarker(img, (int(round(u)), int(round(v))), (0, 0, 255), cv2.MARKER_CROSS,
-                       3 * scale, 1)
-    return img[:, :, ::-1].copy()
-
-
-def landmarks_json_text(landmarks: LandmarkSet, search: list[str] | None = None) -> str:
-    """``LandmarkSet.to_json`` as text with one landmark row per line (easy to edit by hand);
-    ``search``: the views tried, kept under "search"."""
-    obj = landmarks.to_json()
-    if search is not None:
-        obj["search"] = list(search)
-    parts = []
-    for key, val in obj.items():
-        if isinstance(val, list) and val and (isinstance(val[0], list) or val[0] is None
-                                              or key in ("face", "confidence", "search")):
-            rows = ",\n  ".join(json.dumps(r) for r in val)
-            parts.append(f" {json.dumps(key)}: [\n  {rows}\n ]")
-        else:
-            parts.append(f" {json.dumps(key)}: {json.dumps(val)}")
-    return "{\n" + ",\n".join(parts) + "\n}\n"
-
-
-def search_report(error: LandmarkError) -> str:
-    """JSON text ("toporig-landmarks-search/1") of a failed search: the error line, how many
-    views were tried and what each showed. Not a landmarks file (it has no points)."""
-    return json.dumps({"format": "toporig-landmarks-search/1", "error": str(error),
-                       "views": getattr(error, "views", 0),
-                       "search": getattr(error, "details", [])}, indent=1) + "\n"
-
-
-def search_sheet(vertices: np.ndarray, faces: np.ndarray, size: int = 256, **shading
-                 ) -> np.ndarray:
-    """(2 size, 3 size, 3) uint8 RGB: the six axis views the search starts from (headlight
-    shading), labelled with the axis facing the camera; for a failure preview."""
-    import cv2
-
-    from toporig_cli.landmarks.orient import AXES
-
-    target = RayTarget(vertices, faces)
-    tiles = []
-    for fwd in AXES:
-        ref = AXES[np.argmin(np.abs(AXES @ fwd))]
-        frame = head_frame(ref - fwd * (ref @ fwd), fwd)
-        cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
-        img = np.ascontiguousarray(render(None, None, cam, target=target, **shading).rgb)
-        axis = "XYZ"[int(np.abs(fwd).argmax())]
-        cv2.putText(img, f"{'+' if fwd.max() > 0 else '-'}{axis} toward camera", (6, 18),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 0), 1, cv2.LINE_AA)
-        tiles.append(img)
-    return np.concatenate([np.concatenate(tiles[:3], 1), np.concatenate(tiles[3:], 1)], 0)
-
-
 def encode_png(rgb: np.ndarray) -> bytes:
     """(H, W, 3) uint8 RGB -> PNG bytes."""
     import cv2
@@ -393,6 +321,5 @@ def detect_asset_landmarks(asset: Asset, welded: WeldedMesh | None = None, *,
                                  **asset_shading(asset, welded))
 
 
-__all__ = ["Camera", "LandmarkDetection", "asset_shading", "detect_asset_landmarks",
-           "detect_landmarks", "detect_landmarks_full", "encode_png",
-           "landmarks_json_text", "preview_image", "search_report", "search_sheet"]
+__all__ = ["Camera", "LandmarkDetection", "asset_shading", "decode_image",
+           "detect_asset_landmarks", "detect_landmarks", "detect_landmarks_full", "encode_png"]
