@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 from pathlib import Path
 from typing import Annotated
 
@@ -360,7 +361,8 @@ def summary_table(results: list[dict], width: int):
             status = (f"[green]ok[/]: {r['targets']} targets, {r['faces']} faces, "
                       f"{r['seconds']:.1f} s{valid}")
         else:
-            reason = r["error"].removeprefix(f"{src}: ").removeprefix(f"{out}: ")
+            reason = re.sub(rf"^(?:{re.escape(str(src))}|{re.escape(str(out))})(?::(\d+))?: ",
+                            lambda m: f"line {m.group(1)}: " if m.group(1) else "", r["error"])
             status = f"[red]failed[/]: {escape(reason)}"
         rows.append((escape(src.name), escape(out.name), status))
     widths = [min(cap, max([len(Path(r[key]).name) for r in results] + [len(key)]))
