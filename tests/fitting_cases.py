@@ -133,3 +133,19 @@ def score(pred: np.ndarray, ref: np.ndarray, to_mm: float, thresh_mm: float = 0.
         zmae.append(mag[k, m].mean()); zq95.append(np.percentile(mag[k, m], 95))
     return {"mae": np.array(mae), "q95": np.array(q95), "zero_mae": np.array(zmae),
             "zero_q95": np.array(zq95)}
+
+
+def known_case(ict, seed: int) -> dict:
+    """A remeshed random ICT identity (with eyeballs, 5 mm edges) in a random frame and its
+    exact deltas of the learned controls: v (ICT-frame region), ids, rv/rf (remeshed, ICT
+    frame), ref (K, V', 3), sim (ICT frame -> the case's frame), to_mm."""
+    from toporig_cli import controls
+
+    rng = np.random.default_rng(seed)
+    v, f, ids = region_mesh(ict, rng.normal(size=20))
+    rv, rf = remesh(v, f, 0.5, iterations=4)
+    kidx = [controls.ICT_NAMES.index(n) for n in controls.LEARNED]
+    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv, rf,
+                           part_ids(ids))
+    sim = random_similarity(rng)
+    return dict(v=v, ids=ids, rv=rv, rf=rf, ref=ref, sim=sim, to_mm=240.0 / np.ptp(rv[:, 1]))

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fitting_cases import (part_ids, random_similarity, reference_deltas, region_mesh, remesh,
-                           score)
+import fitting_cases
+from fitting_cases import score
 from toporig_cli import controls
 from toporig_cli.prior.align import Similarity, align_landmarks, umeyama
 from toporig_cli.prior.fit import TemplateAnchors, compatible_query
@@ -95,14 +95,7 @@ def ict(ict_dir):
 @pytest.fixture(scope="module")
 def known_case(ict):
     """A remeshed random ICT identity (with eyeballs) in a random frame and its exact deltas."""
-    rng = np.random.default_rng(7)
-    v, f, ids = region_mesh(ict, rng.normal(size=20))
-    rv, rf = remesh(v, f, 0.5, iterations=4)
-    kidx = [controls.ICT_NAMES.index(n) for n in controls.LEARNED]
-    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv, rf,
-                           part_ids(ids))
-    sim = random_similarity(rng)
-    return dict(v=v, ids=ids, rv=rv, rf=rf, ref=ref, sim=sim, to_mm=240.0 / np.ptp(rv[:, 1]))
+    return fitting_cases.known_case(ict, 7)
 
 
 def _check(res, case) -> dict:

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from fitting_cases import (part_ids, random_similarity, reference_deltas, region_mesh, remesh,
-                           score)
+from fitting_cases import known_case, score
 from synthetic_data import write_synthetic_dataset
 from toporig_cli import controls
 from toporig_cli.core.weld import weld
@@ -132,18 +131,12 @@ def test_prior_error_on_a_remeshed_ict_identity(ict_dir) -> None:
     from toporig_cli.data.ict import load_ict
     from toporig_cli.landmarks import detect_landmarks
 
-    ict = load_ict(ict_dir)
-    rng = np.random.default_rng(11)
-    v, f, ids = region_mesh(ict, rng.normal(size=20))
-    rv, rf = remesh(v, f, 0.5, iterations=4)
-    kidx = [controls.ICT_NAMES.index(n) for n in controls.LEARNED]
-    ref = reference_deltas(v, f, ict.expressions[kidx][:, ids].astype(np.float64), rv, rf,
-                           part_ids(ids))
-    sim = random_similarity(rng)
+    c = known_case(load_ict(ict_dir), 11)
+    sim, rv, rf = c["sim"], c["rv"], c["rf"]
     head = sim.apply(rv)
     lm = detect_landmarks(head, rf, up=sim.rotation @ [0, 1, 0], forward=sim.rotation @ [0, 0, 1])
     p = transfer_expressions(head, rf, lm.points, controls.LEARNED)
-    s = score(sim.inverse().apply_vectors(p.deltas), ref, 240.0 / np.ptp(rv[:, 1]))
+    s = score(sim.inverse().apply_vectors(p.deltas), c["ref"], c["to_mm"])
     mae, zero = np.nanmean(s["mae"]), np.nanmean(s["zero_mae"])
     print(f"prior MAE {mae:.3f} mm (Q95 {np.nanmean(s['q95']):.3f}), zero {zero:.3f}")
     assert mae < PRIOR_MAE_BOUND_MM

@@ -104,11 +104,7 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
     if k == 0:
         return out
     chunk = int(chunk_vertices) if chunk_vertices else chunk_for(v, net.cfg.width)
-    z = inputs.z
-    if not fourier:
-        z = z.clone()
-        z[:, -6 * FOURIER_BANDS:] = 0.0
-    ids = torch.tensor([ICT_NAMES.index(c) for c in controls], dtype=torch.int64)
+    z, ids = _query(inputs, controls, fourier)
     net.eval()
     with torch.no_grad():
         z = z.to(device)
@@ -121,6 +117,17 @@ def predict_displacements(net: TopoRigNet, vertices: np.ndarray, faces: np.ndarr
             d = d.float().cpu().numpy()
             out[start:start + len(d)] = inputs.to_world(d.astype(np.float64))
     return out
+
+
+def _query(inputs: MeshInputs, controls: Sequence[str], fourier: bool
+           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The features (Fourier channels zeroed for weights trained without them) and the
+    controls' ICT indices."""
+    z = inputs.z
+    if not fourier:
+        z = z.clone()
+        z[:, -6 * FOURIER_BANDS:] = 0.0
+    return z, torch.tensor([ICT_NAMES.index(c) for c in controls], dtype=torch.int64)
 
 
 def correct_prior(net: TopoRigNet, inputs: MeshInputs, prior_deltas: np.ndarray,
@@ -141,11 +148,7 @@ def correct_prior(net: TopoRigNet, inputs: MeshInputs, prior_deltas: np.ndarray,
         return prior_deltas.copy()
     k, v = prior_deltas.shape[:2]
     chunk = int(chunk) if chunk else chunk_for(v, net.cfg.width)
-    z = inputs.z
-    if not fourier:
-        z = z.clone()
-        z[:, -6 * FOURIER_BANDS:] = 0.0
-    ids = torch.tensor([ICT_NAMES.index(c) for c in controls], dtype=torch.int64)
+    z, ids = _query(inputs, controls, fourier)
     out = np.empty_like(prior_deltas)
     net.eval()
     with torch.no_grad():
