@@ -1,10 +1,13 @@
 """Bad-input fuzz of ``toporig rig``: several hundred seeded mutants of the example heads, each
-run as the real console command in a fresh process, judged against the contract "exit 0 with
-a validator-clean GLB, or exit 2-6 with one error line, no traceback, nothing left behind, the
-input's bytes unchanged, no hang over 60 s" (see fuzz_mutants.verdict).
+run in a process of its own, judged against the contract "exit 0 with a validator-clean GLB, or
+exit 2-6 with one error line, no traceback, nothing left behind, the input's bytes unchanged,
+no hang over 60 s" (see fuzz_mutants.verdict).
 
+Each mutant's process is forked from this one after the package (torch included) is imported,
+and runs the console script's ``main()`` with its stdout/stderr on files: the command itself,
+without the 2 s of imports per mutant (``--exec`` starts a fresh interpreter instead).
 Successful rigs are kept cheap: --no-mouth --no-gaze --controls jawOpen and, for four
-mutants in five, the seed's landmarks precomputed (--landmarks), the fifth runs detection.
+mutants in five, the seed's landmarks precomputed (--landmarks); the fifth runs detection.
 
     nice -n 5 python benchmarks/fuzz.py --n 320 --jobs 2 --out benchmarks/results/fuzz.md
 """
@@ -18,9 +21,9 @@ import os
 import shutil
 import subprocess
 import sys
+import signal
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -66,31 +69,101 @@ def prepare(m: Mutant, work: Path) -> tuple[Mutant, Path, dict[str, str]]:
     return m, mesh, before
 
 
-def run_one(m: Mutant, mesh: Path, before: dict[str, str], index: int,
-            landmarks: dict[str, Path]) -> dict:
-    folder = mesh.parent.parent
-    out = folder / "out" / "rigged.glb"
-    cmd = [*toporig(), "rig", str(mesh), "-o", str(out), *RIG_OPTIONS]
-    detect = index % 5 == 0
-    if not detect:
-        cmd += ["--landmarks", str(landmarks[m.seed])]
-    t0 = time.perf_counter()
+def _child(argv: list[str], err_path: Path) -> None:
+    """In the forked process: run ``toporig ARGV`` with stderr on ``err_path``; never return."""
+    code = 1
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_S,
-                              errors="replace")
-        code, err = proc.returncode, proc.stderr
-    except subprocess.TimeoutExpired as exc:
-        code, err = None, (exc.stderr or b"").decode("utf-8", "replace") if isinstance(
-            exc.stderr, bytes) else (exc.stderr or "")
-    seconds = time.perf_counter() - t0
-    verr = validator_errors(out) if code == 0 and out.is_file() else None
-    result = {"name": m.name, "class": m.klass, "seed": m.seed, "detect": detect,
-              "exit": code, "seconds": round(seconds, 2),
-              "verdict": verdict(code, err, mesh, out, before, verr),
-              "last_line": ([ln for ln in err.splitlines() if ln.strip()] or [""])[-1][:200]}
-    if result["verdict"] in ("ok", "rejected"):
-        shutil.rmtree(folder, ignore_errors=True)
-    return result
+        err = os.open(err_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+        os.dup2(err, 2)
+        sys.argv = ["toporig", *argv]
+        from toporig_cli.cli.app import main
+
+        try:
+            main()
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:  # noqa: BLE001 - what would escape the console script
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        sys.stderr.flush()
+        os._exit(code)
+
+
+class Run:
+    """One mutant's process: started by ``start``, finished when ``poll`` returns a result."""
+
+    def __init__(self, m: Mutant, mesh: Path, before: dict[str, str], index: int,
+                 landmarks: dict[str, Path], fresh: bool) -> None:
+        self.m, self.mesh, self.before, self.fresh = m, mesh, before, fresh
+        self.folder = mesh.parent.parent
+        self.out = self.folder / "out" / "rigged.glb"
+        self.err_path = self.folder / "stderr.txt"
+        self.detect = index % 5 == 0
+        self.argv = ["rig", str(mesh), "-o", str(self.out), *RIG_OPTIONS]
+        if not self.detect:
+            self.argv += ["--landmarks", str(landmarks[m.seed])]
+
+    def start(self) -> None:
+        self.t0 = time.perf_counter()
+        if self.fresh:
+            with open(self.err_path, "w") as err:
+                self.proc = subprocess.Popen([*toporig(), *self.argv], stdout=subprocess.DEVNULL,
+                                             stderr=err)
+            self.pid = self.proc.pid
+            return
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self.pid = os.fork()
+        if self.pid == 0:
+            _child(self.argv, self.err_path)
+
+    def poll(self) -> dict | None:
+        pid, status = os.waitpid(self.pid, os.WNOHANG)
+        seconds = time.perf_counter() - self.t0
+        if pid:
+            code: int | None = os.waitstatus_to_exitcode(status)
+        elif seconds > HANG_S:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+            code = None
+        else:
+            return None
+        if self.fresh:
+            self.proc.returncode = code  # reaped here, not by Popen
+        err = self.err_path.read_text(errors="replace")
+        self.err_path.unlink()
+        verr = validator_errors(self.out) if code == 0 and self.out.is_file() else None
+        result = {"name": self.m.name, "class": self.m.klass, "seed": self.m.seed,
+                  "detect": self.detect, "exit": code, "seconds": round(seconds, 2),
+                  "verdict": verdict(code, err, self.mesh, self.out, self.before, verr),
+                  "last_line": ([ln for ln in err.splitlines() if ln.strip()] or [""])[-1][:200]}
+        if result["verdict"] in ("ok", "rejected"):
+            shutil.rmtree(self.folder, ignore_errors=True)
+        return result
+
+
+def run_all(runs: list[Run], jobs: int) -> list[dict]:
+    """Keep ``jobs`` mutant processes going (a single-threaded loop, so forking is safe)."""
+    todo, running, done = list(runs), [], []
+    while todo or running:
+        while todo and len(running) < jobs:
+            run = todo.pop(0)
+            run.start()
+            running.append(run)
+        for run in list(running):
+            r = run.poll()
+            if r is not None:
+                running.remove(run)
+                done.append(r)
+                print(f"[{len(done)}/{len(runs)}] {r['verdict']:>10} exit {r['exit']} "
+                      f"{r['seconds']:5.1f}s {r['name']}: {r['last_line'][:90]}", flush=True)
+        time.sleep(0.01)
+    order = {run.m.name: i for i, run in enumerate(runs)}
+    return sorted(done, key=lambda r: order[r["name"]])
 
 
 def report(results: list[dict], wall: float, n_jobs: int) -> str:
@@ -131,6 +204,8 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2, help="mutants run in parallel")
     ap.add_argument("--out", type=Path, help="write the markdown summary here (+ .json)")
     ap.add_argument("--keep", type=Path, help="work folder to keep (failures stay in it)")
+    ap.add_argument("--exec", action="store_true",
+                    help="start a fresh interpreter per mutant instead of forking")
     args = ap.parse_args()
     work = args.keep or Path(tempfile.mkdtemp(prefix="toporig-fuzz-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -139,16 +214,15 @@ def main() -> None:
     find_validator()  # the contract needs the validator: fail here, not per mutant
     t0 = time.perf_counter()
     landmarks = seed_landmarks(work)
-    jobs = [prepare(m, work) for m in mutants(args.n, args.seed)]
-    results = []
-    with ThreadPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(run_one, m, mesh, before, i, landmarks)
-                   for i, (m, mesh, before) in enumerate(jobs)]
-        for i, fut in enumerate(futures):
-            r = fut.result()
-            results.append(r)
-            print(f"[{i + 1}/{args.n}] {r['verdict']:>10} exit {r['exit']} {r['seconds']:5.1f}s "
-                  f"{r['name']}: {r['last_line'][:90]}", flush=True)
+    if not args.exec:  # what every mutant's process would import first
+        import toporig_cli.cli.app  # noqa: F401
+        import toporig_cli.io.gltf  # noqa: F401
+        import toporig_cli.io.obj  # noqa: F401
+        import toporig_cli.io.ply  # noqa: F401
+        import toporig_cli.rig.pipeline  # noqa: F401
+    runs = [Run(*prepare(m, work), i, landmarks, args.exec)
+            for i, m in enumerate(mutants(args.n, args.seed))]
+    results = run_all(runs, args.jobs)
     wall = time.perf_counter() - t0
     md = report(results, wall, args.jobs)
     print(md)

@@ -130,7 +130,7 @@ def _corners(rows: list[str], text: str, path: Path) -> tuple[np.ndarray, np.nda
         try:
             vals = np.array(joined.split(), dtype=np.int64)
         except ValueError:
-            bad = next((t for t in tokens[sel] if not _CORNER.fullmatch(t)), "?")
+            bad = next((str(t) for t in tokens[sel] if not _CORNER.fullmatch(t)), "?")
             raise MeshFormatError(f"{path}: bad face corner {bad!r} (expected integer "
                                   "indices)") from None
         if len(vals) != sel.sum() * (k + 1):
