@@ -44,7 +44,8 @@ def seed_landmarks(work: Path) -> dict[str, Path]:
     out = {}
     for seed in SEEDS:
         lm = work / f"{seed}.landmarks.json"
-        subprocess.run([*toporig(), "landmarks", str(EXAMPLES / seed), "-o", str(lm)],
+        subprocess.run([*toporig(), "landmarks", str(EXAMPLES / seed), "-o", str(lm),
+                        "--force"],
                        check=True, capture_output=True, timeout=300)
         out[seed] = lm
     return out
@@ -63,7 +64,7 @@ def validator_errors(path: Path) -> int | None:
 def prepare(m: Mutant, work: Path) -> tuple[Mutant, Path, dict[str, str]]:
     """Write the mutant to its folder; (mutant without its bytes, mesh path, input hashes)."""
     mesh = write_mutant(m, work / m.name / "in")
-    (work / m.name / "out").mkdir()
+    (work / m.name / "out").mkdir(exist_ok=True)
     before = hashes(mesh.parent, m.files)
     m.files = dict.fromkeys(m.files, b"")
     return m, mesh, before
