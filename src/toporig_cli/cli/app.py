@@ -80,7 +80,10 @@ def main() -> None:
         for sig in handlers:
             signal.signal(sig, _raise_interrupted)
         warnings.showwarning = _log_warning
-        _run()
+        try:
+            _run()
+        except Interrupted as exc:  # the signal came while an error line was being printed
+            _interrupted(exc.signum)
     finally:
         warnings.showwarning = shown
         for sig, handler in handlers.items():
