@@ -19,14 +19,15 @@ from toporig_cli.core.asset import Asset, Primitive
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet, evaluate_anchors
-from toporig_cli.rig.cavity import EYE_LOOPS, INNER_LIP_LOOP, boundary_loops, mouth_hole
-from toporig_cli.rig.eyeball import IRIS_ANGLE_DEG, PUPIL_ANGLE_DEG, eye_holes, eyeball_mesh
+from toporig_cli.rig.cavity import EYE_LOOPS, INNER_LIP_LOOP, Skin, boundary_loops, mouth_hole
+from toporig_cli.rig.eyeball import (IRIS_ANGLE_DEG, PUPIL_ANGLE_DEG, eye_holes, eyeball_mesh,
+                                     socket_opening)
 from toporig_cli.rig.gaze import eye_gaze_targets, find_eyes, fit_sphere
 from toporig_cli.rig.preview import neutral_difference
 from toporig_cli.rig.procedural_mouth import build_inner_mouth, head_axes, mouth_frame
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "head.glb"
-SKIN_END, MOUTH_SOCKET_END = 11248, 13294  # ICT: face + head/neck, then the mouth socket
+SKIN_END, MOUTH_SOCKET_END, EYE_SOCKET_END = 11248, 13294, 14062  # ICT's part ranges
 UP, FWD = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
 
 
@@ -56,12 +57,15 @@ def _head(ict_dir: Path, kind: str) -> tuple[WeldedMesh, LandmarkSet]:
 
     closed: skin with both blinks applied, eye and mouth holes capped. sculpted: skin whose eye
     holes are filled with domes following ICT's eyeball, mouth capped. sockets: skin and mouth
-    socket, no eyeballs and no eye sockets (two open holes)."""
+    socket, no eyeballs and no eye sockets (two open holes). cups: the same with ICT's eye
+    sockets (closed cups behind the lids, no hole in the surface)."""
     from toporig_cli.landmarks.pipeline import detect_landmarks
 
     v, f = ict_neutral(ict_dir)
     if kind == "sockets":
         f = f[(f < MOUTH_SOCKET_END).all(1)]
+    elif kind == "cups":
+        f = f[(f < EYE_SOCKET_END).all(1)]
     else:
         f = f[(f < SKIN_END).all(1)]
         if kind == "closed":
@@ -100,6 +104,13 @@ def _domes(v: np.ndarray, f: np.ndarray, rings: int = 6):
         faces.append(np.c_[last, np.roll(last, -1), np.full(len(last), n)])
         n += 1
     return np.concatenate(verts), np.concatenate(faces)
+
+
+def _cup_rims(mesh: WeldedMesh, lm: LandmarkSet, eyes) -> list[np.ndarray]:
+    skin = Skin.of(mesh.vertices, mesh.faces, lm.up, lm.forward)
+    width = 2.6  # ICT's eye-corner distance, about
+    return [socket_opening(skin, e.center + 1.0 * e.radius * lm.forward, width, lm.up,
+                           lm.forward) for e in eyes]
 
 
 def _hole_rims(mesh: WeldedMesh, lm: LandmarkSet) -> list[np.ndarray]:
@@ -141,11 +152,12 @@ def test_without_the_fit_the_parts_would_show(ict_dir: Path):
     assert diff["outside"] > 20
 
 
-def test_empty_sockets_get_eyeballs(ict_dir: Path):
-    """No eyeballs and no eye sockets: the detector's eye landmarks fall into the holes, the
-    holes are found from the skin's boundary loops and an eyeball is fitted behind each; all 8
-    gaze targets turn them. The balls show only through the holes."""
-    mesh, lm = _head(ict_dir, "sockets")
+@pytest.mark.parametrize("kind", ["sockets", "cups"])
+def test_empty_sockets_get_eyeballs(ict_dir: Path, kind: str):
+    """No eyeballs: the detector's eye landmarks fall into the sockets, which are found from
+    the skin's boundary loops (holes) or its depth (cups), and an eyeball is fitted behind each
+    opening; all 8 gaze targets turn them. The balls show only through the openings."""
+    mesh, lm = _head(ict_dir, kind)
     eyes = find_eyes(mesh, lm)
     assert [e.side for e in eyes] == ["left", "right"] and all(e.fused for e in eyes)
     for eye in eyes:
@@ -159,9 +171,9 @@ def test_empty_sockets_get_eyeballs(ict_dir: Path):
                 moved.add(name)
     assert moved == set(GAZE)
     diff = neutral_difference(mesh.vertices, mesh.faces, [x for e in eyes for x in e.extras], lm,
-                              extra_loops=_hole_rims(mesh, lm))
-    print("sockets", {k: v for k, v in diff.items() if k != "mask"})
-    assert diff["outside"] == 0 and diff["differ"] > 1000  # the balls fill the holes
+                              extra_loops=_hole_rims(mesh, lm) + _cup_rims(mesh, lm, eyes))
+    print(kind, {k: v for k, v in diff.items() if k != "mask"})
+    assert diff["outside"] == 0 and diff["differ"] > 1000  # the balls fill the openings
 
 
 def test_empty_sockets_without_any_eye_landmark(ict_dir: Path):

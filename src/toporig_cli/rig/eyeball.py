@@ -191,3 +191,52 @@ def eye_holes(mesh: WeldedMesh, left: np.ndarray, up: np.ndarray, forward: np.nd
         if side not in best or w > best[side][2]:
             best[side] = (c, p, w)
     return list(best.values())
+
+
+SOCKET_GRID = 64
+SOCKET_DEPTH = 0.25
+"""A socket's floor lies at least this many eye widths behind the skin around it."""
+SOCKET_STEP = 0.15
+"""The socket's rim is a jump in depth between neighbouring rays of more than this many eye
+widths (the grid's rays are 1/32 of an eye width apart; skin slopes change far less)."""
+
+
+def socket_opening(skin: Skin, anchor: np.ndarray, width: float, up: np.ndarray,
+                   forward: np.ndarray) -> np.ndarray:
+    """The rim (M, 3) of an empty socket that is a closed cup (no hole in the surface), from
+    the skin's depth seen from the front, or (0, 3).
+
+    Rays along -forward on a grid of 2 x 1.5 eye widths about ``anchor`` (the lid-contour
+    centre) find the surface. From the ray at the anchor, the opening grows over neighbours
+    without a jump in depth (``SOCKET_STEP``); it is a socket when it stays off the grid's
+    border and its median lies ``SOCKET_DEPTH`` behind the border's. The contour of the rays
+    just outside it, where they meet the lid margins, is the rim."""
+    import cv2
+
+    left, u, f = head_axes(up, forward)
+    n = SOCKET_GRID
+    gx, gy = np.meshgrid(np.linspace(-1.0, 1.0, n) * width, np.linspace(0.75, -0.75, n) * width)
+    plane = np.asarray(anchor, float) + gx[..., None] * left + gy[..., None] * u
+    origins = (plane + 3.0 * width * f).reshape(-1, 3)
+    hit, _, _, points = skin.target.intersect_hits(origins, np.broadcast_to(-f, origins.shape))
+    if len(hit) < n * n // 2:
+        return np.zeros((0, 3))
+    depth = np.full(n * n, np.nan)
+    depth[hit] = (points - np.asarray(anchor, float)) @ f
+    depth = np.nan_to_num(depth, nan=float(np.nanmin(depth)) - 10 * width).reshape(n, n)
+    mask = np.zeros((n + 2, n + 2), np.uint8)
+    step = SOCKET_STEP * width
+    cv2.floodFill(depth.astype(np.float32), mask, (n // 2, n // 2), 0.0, step, step,
+                  4 | cv2.FLOODFILL_MASK_ONLY | (1 << 8))
+    region = mask[1:-1, 1:-1].astype(bool)
+    border = np.concatenate([depth[0], depth[-1], depth[:, 0], depth[:, -1]])
+    if (region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any()
+            or np.median(depth[region]) > np.median(border) - SOCKET_DEPTH * width):
+        return np.zeros((0, 3))
+    # the rim runs through the first rays outside the opening (on the lid margins)
+    grown = cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8))
+    contours, _ = cv2.findContours(grown, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    ring = max(contours, key=len)[:, 0]  # (M, 2) as (column, row)
+    if len(ring) < 8:
+        return np.zeros((0, 3))
+    return plane[ring[:, 1], ring[:, 0]] + depth[ring[:, 1], ring[:, 0], None] * f

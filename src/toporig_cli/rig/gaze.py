@@ -28,7 +28,8 @@ from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.cavity import EYE_LOOPS, Skin, landmark_loop
 from toporig_cli.rig.eyeball import (EYEBALL_RADIUS_PER_EYE_WIDTH, EYEBALL_RADIUS_PER_HOLE_WIDTH,
-                                     eye_holes, fit_backing, fit_eyeball)
+                                     eye_holes, fit_backing, fit_eyeball,
+                                     socket_opening)
 from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes
 
 EYE_LANDMARKS: tuple[dict[str, tuple[int, ...]], ...] = (
@@ -315,6 +316,11 @@ def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
                                        eye_skin)
         if eye is None:
             color = (source_colors or {}).get(k) if k is not None else None
+            if eye_skin is not None and not len(rim):  # an empty socket that is a closed cup
+                rim = socket_opening(eye_skin, opening, width, up, forward)
+                eye_skin = eye_skin.with_openings(eye_skin.openings + [rim])
+            if p is not None and len(rim) and (p - rim.mean(0)) @ forward < -0.25 * width:
+                p = None  # the iris landmark fell into the socket
             eye = _inserted_eye(eye_skin, p, opening, width, rim, up, forward, color)
         if eye is None:
             log.warning("gaze: no eyeball fits behind the lids near %s: none inserted",
