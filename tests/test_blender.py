@@ -176,3 +176,35 @@ def test_blender_plays_the_animation(rigged, tmp_path: Path):
         assert look == pytest.approx([0.5, 0.0, 1.0], abs=1e-4)
     skin_keys = max(len(o["values"][min(o["values"], key=float)]) for o in animated)
     assert skin_keys == 2
+
+
+def test_blender_shows_the_inserted_iris(tmp_path: Path):
+    """An inserted eyeball's material reaches Blender with its iris texture (an image node),
+    beside the head's own material."""
+    from rig_assets import uv_sphere
+
+    from toporig_cli.core.asset import Asset, Material, Primitive
+    from toporig_cli.export.gltf import write_gltf
+    from toporig_cli.rig.eyeball import eyeball_mesh
+
+    pos, tri, uv = uv_sphere(24, 32)
+    asset = Asset(path=tmp_path / "head.obj", format="obj",
+                  primitives=[Primitive(positions=pos, triangles=tri, uv=uv, material=0)],
+                  materials=[Material(name="skin", base_color=(0.9, 0.7, 0.6, 1.0))])
+    up, fwd = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    balls = []
+    for side, x in (("L", 3.0), ("R", -3.0)):
+        ball = eyeball_mesh(np.array([x, 3.0, 7.0]), 1.2, fwd, up)
+        ball.name = f"eyeball_{side}"
+        ball.deltas = np.zeros((1, len(ball.positions), 3), np.float32)
+        balls.append(ball)
+    out = tmp_path / "eyes.glb"
+    write_gltf(asset, [np.zeros((1, len(pos), 3))], ["eyeLookUp_L"], out, extra_primitives=balls)
+    probe = tmp_path / "probe.json"
+    probe.write_text(json.dumps({"points": {}, "tolerance": 1e-3, "keys": []}))
+    objects = _blender(RIG_REPORT, out, probe, tmp=tmp_path)
+    materials = {m["name"].split(".")[0]: m["images"] for o in objects.values()
+                 for m in o["materials"]}
+    assert "skin" in materials
+    for side in ("L", "R"):
+        assert len(materials[f"eyeball_{side}"]) == 1, materials

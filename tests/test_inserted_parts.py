@@ -259,3 +259,49 @@ def test_example_head_rig_shows_the_mouth_only_between_the_lips():
         print("head.glb", name, {k: v for k, v in diff.items() if k != "mask"},
               "lip loop found", np.isfinite(pts[list(INNER_LIP_LOOP)]).all())
         assert diff["outside"] == 0
+
+
+def test_inserted_eyeballs_export_with_their_iris_texture(ict_dir: Path, tmp_path: Path):
+    """Written to GLB (official validator when installed, read back by pygltflib and trimesh):
+    each inserted eyeball is a primitive with TEXCOORD_0 and a material whose base-colour
+    texture is the iris PNG, so viewers that ignore vertex colours show the iris too."""
+    import trimesh
+    from readback import accessor, load
+
+    from toporig_cli.export.gltf import write_gltf
+    from toporig_cli.landmarks.pipeline import decode_image
+
+    mesh, lm = _head(ict_dir, "sockets")
+    eyes = find_eyes(mesh, lm)
+    balls = [x for e in eyes for x in e.extras]
+    for x in balls:
+        x.deltas = np.zeros((1, len(x.positions), 3), np.float32)
+    asset = Asset(path=tmp_path / "sockets.obj", format="obj",
+                  primitives=[Primitive(positions=mesh.vertices, triangles=mesh.faces)])
+    out = tmp_path / "eyes.glb"
+    write_gltf(asset, [np.zeros((1, len(mesh.vertices), 3))], ["eyeLookUp_L"], out,
+               extra_primitives=balls)
+    g = load(out)
+    found = 0
+    for m in g.meshes:
+        for p in m.primitives:
+            if p.material is None or not g.materials[p.material].name.startswith("eyeball"):
+                continue
+            mat = g.materials[p.material]
+            found += 1
+            uv = accessor(g, p.attributes.TEXCOORD_0)
+            assert uv.shape == (len(balls[0].positions), 2) and (uv >= 0).all() and (uv <= 1).all()
+            tex = mat.pbrMetallicRoughness.baseColorTexture
+            assert tex is not None
+            image = g.images[g.textures[tex.index].source]
+            view = g.bufferViews[image.bufferView]
+            png = g.binary_blob()[view.byteOffset or 0:(view.byteOffset or 0) + view.byteLength]
+            assert decode_image(png).shape == (256, 256, 3)
+    assert found == 2
+    assert len(trimesh.load(out, force="scene").geometry) >= 3
+    try:
+        from toporig_cli.export.validate import ValidatorMissing, count_errors, validate_gltf
+
+        assert count_errors(validate_gltf(out)) == 0
+    except ValidatorMissing:
+        pass
