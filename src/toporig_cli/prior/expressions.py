@@ -53,6 +53,9 @@ class PriorConfig:
         candidates: template triangles tried per head vertex.
         normal_min: cos of the largest normal disagreement allowed (~70 deg).
         sides: keep lip and lid sides apart (``prior.seams``).
+        smooth: one-ring averaging passes over the carried deltas, along edges whose ends
+            share part and side (closest points jump between template triangles; the
+            averaging never crosses a lip or lid seam).
     """
 
     smoothing: float = 1.0
@@ -60,6 +63,7 @@ class PriorConfig:
     candidates: int = 16
     normal_min: float = 0.35
     sides: bool = True
+    smooth: int = 2
 
 
 @dataclass
@@ -127,11 +131,13 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
     # 3. correspond
     normals = vertex_normals(tv, faces)
-    face, bary, dist, head_side = _correspond(warped, tmpl, tv, faces, normals, tlm, config)
+    face, bary, dist, head_side, region = _correspond(warped, tmpl, tv, faces, normals, tlm,
+                                                      config)
     # 4. carry
     corners = tmpl.faces[face]
     expr = tmpl.deltas[kidx]
     out = np.einsum("vj,kvjc->kvc", bary.astype(np.float32), expr[:, corners])
+    out = smooth_within(out, faces, region, config.smooth)
     deltas = to_t.inverse().apply_vectors(out).astype(np.float32)
     height = float(np.ptp(tmpl.vertices[:, 1]))
     agree = np.einsum("vc,vc->v", unit_face_normals(warped, tmpl.faces)[face], normals)
@@ -145,7 +151,8 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
                 normals: np.ndarray, tlm: np.ndarray, config: PriorConfig
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closest compatible template point of every head vertex: face (V,), bary (V, 3),
-    dist (V,) (template units) and the head vertices' side (V,) in {-1, 0, 1}.
+    dist (V,) (template units), the head vertices' side (V,) in {-1, 0, 1} and their region
+    (V,) (part and seam label: what ``smooth_within`` must not average across).
 
     Compatible: the same part (each connected component of the head takes the template part
     most of its vertices are nearest to, so a separate eyeball never takes lid motion and a lid
@@ -167,6 +174,7 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
+    region = head_group * 64 + head_lab
     for g, lab in {(int(g), int(lab)) for g, lab in zip(head_group, head_lab)}:
         sel = np.flatnonzero((head_group == g) & (head_lab == lab))
         allowed = tri_group == g
@@ -175,4 +183,27 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
                                         config.candidates, config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
-    return face, bary, dist, side_of(head_lab).astype(np.float64)
+    return face, bary, dist, side_of(head_lab).astype(np.float64), region
+
+
+def smooth_within(deltas: np.ndarray, faces: np.ndarray, region: np.ndarray,
+                  passes: int) -> np.ndarray:
+    """``passes`` rounds of d <- (d + mean of one-ring neighbours in the same region) / 2 on
+    (K, V, 3) deltas; edges between regions (parts, lip/lid sides) are cut."""
+    if passes <= 0 or len(faces) == 0:
+        return deltas
+    import scipy.sparse as sp
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = e[region[e[:, 0]] == region[e[:, 1]]]
+    v = deltas.shape[1]
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                        shape=(v, v)).tocsr()
+    adj.data[:] = 1.0
+    deg = np.asarray(adj.sum(1)).ravel()
+    mean = sp.diags(np.where(deg > 0, 0.5 / np.maximum(deg, 1), 0.0)) @ adj \
+        + sp.diags(np.where(deg > 0, 0.5, 1.0))
+    flat = np.moveaxis(deltas, 1, 0).reshape(v, -1)
+    for _ in range(passes):
+        flat = mean @ flat
+    return np.moveaxis(flat.reshape(v, *deltas.shape[:1], 3), 0, 1).astype(np.float32)
