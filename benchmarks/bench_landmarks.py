@@ -19,19 +19,16 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from toporig_cli.data.ict import fan_triangulate, find_ict, read_obj_polygons, read_obj_vertices
+from toporig_cli.landmarks import RayTarget, detect_landmarks, frame_mesh, render
 
-from test_landmarks import MM, read_obj  # noqa: E402
-
-from toporig_cli.data.ict import find_ict  # noqa: E402
-from toporig_cli.landmarks import RayTarget, detect_landmarks, frame_mesh, render  # noqa: E402
-
+MM = 240.0 / 22.3
+"""mm per ICT unit at a 240 mm head height."""
 UP, FWD = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
 
 
@@ -93,7 +90,8 @@ def main() -> None:
         return
     from scipy.spatial.transform import Rotation
 
-    v0, f0 = read_obj(find_ict(args.ict) / "generic_neutral_mesh.obj")
+    obj = find_ict(args.ict) / "generic_neutral_mesh.obj"
+    v0, f0 = read_obj_vertices(obj), fan_triangulate(read_obj_polygons(obj)[0])[0]
     sizes = [10_000, 100_000] + ([] if args.skip_1m else [1_000_000])
     heads, rows = {}, []
     print(f"{'faces':>9} {'known s':>8} {'search s':>9} {'render s':>9} {'peak MiB':>9}")

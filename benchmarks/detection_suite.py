@@ -15,7 +15,7 @@ landmark error against the answer (median and p90 over all landmarks of the clas
 unit-scaled classes, the agreement with the axis-aligned detection of the same identity.
 Iris points (synthesized by MediaPipe) have no answer and are not scored.
 
-Run (about 15 min on 2 busy cores with the defaults):
+Run (216 heads with the defaults: about 10 min on 2 busy cores):
     nice -n 5 python benchmarks/detection_suite.py --out benchmarks/results/detection_suite
 """
 
@@ -140,16 +140,40 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def compare(before: str, after: str) -> str:
+    """Markdown: per class, detection rate, median error and seconds of two ``--out`` JSONs."""
+    runs = [json.loads(Path(p).read_text()) for p in (before, after)]
+    rows = [{r["class"]: r for r in run["classes"]} for run in runs]
+    lines = ["| class | detected before | after | median mm before | after | s/head before "
+             "| after |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for cls in CLASSES:
+        if cls not in rows[0] or cls not in rows[1]:
+            continue
+        b, a = rows[0][cls], rows[1][cls]
+        lines.append(f"| {cls} | {b['detected']}/{b['cases']} | {a['detected']}/{a['cases']} "
+                     f"| {_fmt(b['median_mm'])} | {_fmt(a['median_mm'])} "
+                     f"| {b['seconds']:.1f} | {a['seconds']:.1f} |")
+    longest = [max((len(c.get("message", "")) for c in run["cases"]), default=0)
+               for run in runs]
+    lines += ["", f"Longest failure message: {longest[0]} characters before, {longest[1]} after."]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ict", default=None, help="ICT FaceKit folder (default: as the CLI finds it)")
-    ap.add_argument("--per-class", type=int, default=6, help="cases per class")
-    ap.add_argument("--rotated", type=int, default=24,
-                    help="rotated cases (3 axes x 4 angles, both signs at 24)")
+    ap.add_argument("--per-class", type=int, default=12, help="cases per class")
+    ap.add_argument("--rotated", type=int, default=48,
+                    help="rotated cases (3 axes x 4 angles x 2 signs per 24)")
     ap.add_argument("--classes", default=None, help="comma-separated subset of the classes")
     ap.add_argument("--out", default=None, help="write OUT.md and OUT.json")
     ap.add_argument("--label", default="", help="a line saying which code was measured")
+    ap.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"),
+                    help="tabulate two --out JSON files instead of running")
     args = ap.parse_args()
+    if args.compare:
+        print(compare(*args.compare))
+        return
     from toporig_cli.data.anchors import ict_landmark_anchors
     from toporig_cli.data.ict import load_ict
 

@@ -289,7 +289,7 @@ class _Search:
 
     def refine_best(self, cands: list[Candidate], sensitive: bool = False) -> Candidate | None:
         """The best (full score) of the ``REFINE_CANDIDATES`` best distinct candidates
-        (ranked on their core fit), each refined."""
+        (ranked on their core fit), each refined, in rank order until one fits well."""
         picked: list[Candidate] = []
         for c in sorted(cands, key=lambda c: c.fit.rank):
             if all(max(_angle(c.frame[0], p.frame[0]), _angle(c.frame[1], p.frame[1]))
@@ -297,7 +297,11 @@ class _Search:
                 picked.append(c)
             if len(picked) == REFINE_CANDIDATES:
                 break
-        refined = [self.refine(c, sensitive) for c in picked]
+        refined: list[Candidate] = []
+        for c in picked:
+            refined.append(self.refine(c, sensitive))
+            if refined[-1].fit.residual < GOOD_RESIDUAL:
+                break  # a plain head: its best candidate is the face
         return min(refined, key=lambda c: c.fit.score) if refined else None
 
 
