@@ -130,7 +130,8 @@ def _unroll(pixels: np.ndarray, k: int, size: int) -> np.ndarray:
     return pixels[:, :2].copy()
 
 
-def _axis_name(v: np.ndarray) -> str:
+def axis_name(v: np.ndarray) -> str:
+    """'+X', '-Z', ...: the axis nearest a direction (3,)."""
     i = int(np.abs(v).argmax())
     return ("+" if v[i] > 0 else "-") + "XYZ"[i]
 
@@ -241,7 +242,7 @@ class _Search:
                 ref_up, rolls = ref_up - f * (ref_up @ f), (0, 1, 2, 3)
             frame = head_frame(ref_up, f)
             cam = frame_mesh(self.target.vertices, frame[1], frame[2], width=size, height=size)
-            out += self.view(cam, f"forward {_axis_name(f)} at {size} px", rolls, crops, styles,
+            out += self.view(cam, f"forward {axis_name(f)} at {size} px", rolls, crops, styles,
                              sensitive)
             if out and min(c.fit.residual for c in out) < GOOD_RESIDUAL:
                 break
@@ -258,7 +259,7 @@ class _Search:
             for yaw, pitch in turns:
                 cam = frame_mesh(self.target.vertices, frame[1], frame[2], yaw_deg=yaw,
                                  pitch_deg=pitch, width=size, height=size)
-                out += self.view(cam, f"forward {_axis_name(frame[2])} turned {yaw:+.0f}/"
+                out += self.view(cam, f"forward {axis_name(frame[2])} turned {yaw:+.0f}/"
                                       f"{pitch:+.0f} deg", rolls, styles=STYLES,
                                  sensitive=True)
                 if out and min(c.fit.residual for c in out) < GOOD_RESIDUAL:

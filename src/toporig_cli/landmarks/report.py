@@ -8,7 +8,7 @@ import json
 import numpy as np
 
 from toporig_cli.errors import LandmarkError
-from toporig_cli.landmarks.orient import AXES
+from toporig_cli.landmarks.orient import AXES, axis_name
 from toporig_cli.landmarks.pipeline import LandmarkDetection
 from toporig_cli.landmarks.render import RayTarget, frame_mesh, head_frame, render
 from toporig_cli.landmarks.schema import LandmarkSet
@@ -69,18 +69,18 @@ def search_report(error: LandmarkError) -> str:
 def search_sheet(vertices: np.ndarray, faces: np.ndarray, size: int = 256, **shading
                  ) -> np.ndarray:
     """(2 size, 3 size, 3) uint8 RGB: the six axis views the search starts from (headlight
-    shading), labelled with the axis facing the camera; for a failure preview."""
+    shading), each labelled with the --up/--forward that would make it the frontal view; for a
+    failure preview."""
     import cv2
 
     target = RayTarget(vertices, faces)
     tiles = []
     for fwd in AXES:
-        ref = AXES[np.argmin(np.abs(AXES @ fwd))]
-        frame = head_frame(ref - fwd * (ref @ fwd), fwd)
+        up = np.array([0.0, 0.0, 1.0]) if abs(fwd[1]) > 0.5 else np.array([0.0, 1.0, 0.0])
+        frame = head_frame(up, fwd)  # Y up, or Z up when looking along Y
         cam = frame_mesh(target.vertices, frame[1], frame[2], width=size, height=size)
         img = np.ascontiguousarray(render(None, None, cam, target=target, **shading).rgb)
-        axis = "XYZ"[int(np.abs(fwd).argmax())]
-        cv2.putText(img, f"{'+' if fwd.max() > 0 else '-'}{axis} toward camera", (6, 18),
+        cv2.putText(img, f"--up {axis_name(frame[1])} --forward {axis_name(fwd)}", (6, 18),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 0), 1, cv2.LINE_AA)
         tiles.append(img)
     return np.concatenate([np.concatenate(tiles[:3], 1), np.concatenate(tiles[3:], 1)], 0)
