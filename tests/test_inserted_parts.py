@@ -23,6 +23,7 @@ from toporig_cli.rig.cavity import EYE_LOOPS, INNER_LIP_LOOP, Skin, boundary_loo
 from toporig_cli.rig.eyeball import (IRIS_ANGLE_DEG, PUPIL_ANGLE_DEG, eye_holes, eyeball_mesh,
                                      socket_opening)
 from toporig_cli.rig.gaze import eye_gaze_targets, find_eyes, fit_sphere
+from toporig_cli.rig.mouth import JAW_CONTROLS
 from toporig_cli.rig.preview import neutral_difference
 from toporig_cli.rig.procedural_mouth import build_inner_mouth, head_axes, mouth_frame
 
@@ -232,14 +233,14 @@ def test_inserted_eyeball_has_iris_and_pupil_texture():
 def test_example_head_rig_shows_the_mouth_only_between_the_lips():
     """examples/head.glb through the whole rig (bundled weights, real detection): neutral with
     and without the inserted parts differ only inside the openings (before the fit: 105 px
-    outside, the bag's edge at both mouth corners and under the lower lip); at jawOpen the teeth
-    stay behind the lips and chin (differences only inside the opened lip loop or the mouth
-    hole's rim)."""
+    outside, the bag's edge at both mouth corners and under the lower lip); at jawOpen, jawLeft,
+    jawRight and jawForward the teeth stay behind the lips and chin (differences only inside
+    the moved lip loop or the mouth hole's rim)."""
     from toporig_cli.io import load_asset
     from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
     asset = load_asset(EXAMPLE)
-    res = rig_asset(asset, None, RigOptions(controls=("jawOpen", "mouthSmile_L")))
+    res = rig_asset(asset, None, RigOptions(controls=JAW_CONTROLS + ("mouthSmile_L",)))
     mesh, lm = res.welded, res.landmarks
     assert res.info["mouth"] == "inserted"
     fr = mouth_frame(lm)
@@ -248,7 +249,7 @@ def test_example_head_rig_shows_the_mouth_only_between_the_lips():
     diff = neutral_difference(mesh.vertices, mesh.faces, res.extras, lm)
     print("head.glb neutral", {k: v for k, v in diff.items() if k != "mask"})
     assert diff["outside"] == 0 and diff["differ"] > 0  # teeth show between the parted lips
-    for name in ("jawOpen",):
+    for name in JAW_CONTROLS:
         j = res.names.index(name)
         moved = mesh.vertices + res.deltas[j]
         pts = evaluate_anchors(moved, mesh.faces, lm.face, lm.bary)
