@@ -1,0 +1,89 @@
+"""Sphere fit and the gaze rotation of App. C (pure math, used by ``rig.gaze``).
+
+Dimension letters: n points.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NEGLIGIBLE = 1e-9
+
+
+def fit_sphere(points: np.ndarray, trim: float = 0.15, iterations: int = 2
+               ) -> tuple[np.ndarray, float, float]:
+    """Least-squares sphere through (n, 3) points, then refit on the ``1 - trim`` best points.
+
+    The algebraic fit |x|^2 = 2 c.x + (r^2 - |c|^2) is linear; trimming drops bulges (a cornea)
+    and stray vertices. Returns centre (3,), radius and the RMS of |x - c| - r over the points
+    kept in the last round.
+    """
+    pts = np.asarray(points, float)
+    if len(pts) < 4:
+        raise ValueError(f"a sphere needs at least 4 points, got {len(pts)}")
+    keep = np.ones(len(pts), bool)
+    for it in range(iterations + 1):
+        p = pts[keep]
+        a = np.c_[2 * p, np.ones(len(p))]
+        sol, *_ = np.linalg.lstsq(a, (p ** 2).sum(1), rcond=None)
+        center = sol[:3]
+        radius = float(np.sqrt(max(sol[3] + center @ center, 0.0)))
+        res = np.abs(np.linalg.norm(pts - center, axis=1) - radius)
+        if it < iterations and trim > 0:
+            keep = res <= np.quantile(res, 1.0 - trim)
+            if keep.sum() < 4:
+                break
+    rms = float(np.sqrt(np.mean(res[keep] ** 2)))
+    return center, radius, rms
+
+
+def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation taking unit u to unit v (Rodrigues, App. C):
+    k = u x v, s = |k|, c = u.v, R = I + [k]x + [k]x^2 (1 - c) / s^2; identity when s ~ 0."""
+    k = np.cross(u, v)
+    s = float(np.linalg.norm(k))
+    c = float(np.dot(u, v))
+    if s < NEGLIGIBLE:
+        if c > 0:
+            return np.eye(3)
+        # antiparallel: half-turn about any axis orthogonal to u
+        axis = np.cross(u, [1.0, 0, 0] if abs(u[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + kx + kx @ kx * ((1 - c) / s ** 2)
+
+
+def gaze_rotation(u: np.ndarray, direction: np.ndarray, radius: float, max_deg: float,
+                  displacement: float | None = None) -> tuple[np.ndarray, float]:
+    """The rotation of one gaze control (App. C).
+
+    Args:
+        u: (3,) unit neutral viewing direction (p - c) / |p - c|.
+        direction: (3,) the control's semantic direction (e.g. head up); only its part tangent
+            to the eyeball is used (a rotation cannot move the iris radially).
+        radius: eyeball radius r.
+        max_deg: theta_max.
+        displacement: requested tangent iris displacement s (default r sin theta_max, the
+            control at weight 1).
+    Returns:
+        R (3, 3) and theta (radians): s is clipped to +-r sin theta_max, theta = arcsin(s / r),
+        and v = cos(theta) u + sin(theta) t with t the unit tangent direction, i.e. the paper's
+        v = normalize(r u + dp_tan) with |dp_tan| = r tan(theta), so the iris turns by exactly
+        theta; R maps u to v by Rodrigues.
+    """
+    u = np.asarray(u, float) / np.linalg.norm(u)
+    d = np.asarray(direction, float)
+    tan = d - np.dot(d, u) * u
+    norm = float(np.linalg.norm(tan))
+    theta_max = np.radians(max_deg)
+    if norm < NEGLIGIBLE or radius <= 0 or theta_max <= 0:
+        return np.eye(3), 0.0
+    tan /= norm
+    s = radius * np.sin(theta_max) if displacement is None else float(displacement)
+    s_bar = float(np.clip(s, -radius * np.sin(theta_max), radius * np.sin(theta_max)))
+    theta = float(np.arcsin(s_bar / radius))
+    if abs(theta) < NEGLIGIBLE:
+        return np.eye(3), 0.0
+    v = np.cos(theta) * u + np.sin(theta) * tan
+    return rotation_between(u, v), theta
