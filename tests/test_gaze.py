@@ -17,7 +17,7 @@ from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.gaze import (DEFAULT_GAZE_MAX_DEG, eye_gaze_targets, find_eyes,
                                   gaze_targets, parse_gaze_max_deg)
 from toporig_cli.rig.lid_follow import ICT_EYELOOK_DEG, lid_follow_targets, lid_penetration
-from toporig_cli.rig.procedural_mouth import uv_sphere
+from toporig_cli.rig.shapes import uv_sphere
 from toporig_cli.rig.spheres import fit_sphere, gaze_rotation, rotation_between
 
 UP = np.array([0.0, 1.0, 0.0])

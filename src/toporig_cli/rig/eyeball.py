@@ -23,7 +23,9 @@ import numpy as np
 from toporig_cli.core.asset import Material
 from toporig_cli.core.weld import WeldedMesh
 from toporig_cli.rig.cavity import Skin, boundary_loops, sample_points
-from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes, uv_sphere, vertex_normals
+from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes
+from toporig_cli.rig.shapes import uv_sphere
 
 EYEBALL_RADIUS_PER_EYE_WIDTH = 0.45
 """Inserted eyeball radius / eye-corner distance. Adults: eyeball radius ~12 mm, palpebral

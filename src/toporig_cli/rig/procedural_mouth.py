@@ -2,7 +2,8 @@
 
 Everything here is modelled by this project's own code (no ICT or third-party meshes): a
 mouth-interior bag, upper and lower dentition with gums, and a tongue, sized and placed from the
-lip and jaw landmarks behind the lips. The same builders make the eyeballs ``rig.gaze`` inserts.
+lip and jaw landmarks behind the lips, from the mesh builders of ``rig.shapes``, then fitted
+behind the skin (``rig.mouth_fit``).
 
 Every added part is an ``ExtraPrimitive`` (defined in ``rig.targets``): a separate component in world space, so the face
 surface and its connectivity are never touched. ``ExtraPrimitive.jaw_weight`` tells the rig how a
@@ -33,6 +34,7 @@ from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.cavity import INNER_LIP_LOOP, Skin, landmark_loop, mouth_hole
 from toporig_cli.rig.mouth_fit import JawPose, fit_mouth
+from toporig_cli.rig.shapes import merge, superellipsoid, sweep_tube, uv_sphere
 from toporig_cli.rig.targets import ExtraPrimitive
 
 log = logging.getLogger(__name__)
@@ -62,85 +64,6 @@ _UPPER_TEETH_MM = ((8.5, 10.5, 7.0), (6.5, 9.0, 6.0), (7.5, 10.0, 8.0), (7.0, 8.
                    (6.5, 7.5, 9.0), (10.0, 7.0, 11.0), (9.0, 6.5, 10.5))
 _LOWER_TEETH_MM = ((5.0, 9.0, 6.0), (5.5, 9.5, 6.0), (7.0, 10.0, 7.5), (7.0, 8.0, 8.0),
                    (7.0, 7.5, 8.5), (11.0, 7.0, 10.5), (10.5, 6.5, 10.0))
-
-
-# ---------------------------------------------------------------------------------------------
-# Mesh builders (pure functions, local frames; callers place them).
-
-
-def uv_sphere(n_lat: int = 16, n_lon: int = 24) -> tuple[np.ndarray, np.ndarray]:
-    """Unit sphere with poles on +-Z: (N, 3) positions, (F, 3) outward-facing triangles.
-
-    N = (n_lat - 1) * n_lon + 2: rings of latitude from the +Z pole to the -Z pole.
-    """
-    theta = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]  # polar angle from +Z
-    phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
-    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    ring = np.stack([st * np.cos(phi), st * np.sin(phi), ct * np.ones_like(phi)], -1)
-    pos = np.concatenate([[[0, 0, 1.0]], ring.reshape(-1, 3), [[0, 0, -1.0]]])
-    top, bottom = 0, len(pos) - 1
-    idx = 1 + np.arange((n_lat - 1) * n_lon).reshape(n_lat - 1, n_lon)
-    nxt = np.roll(idx, -1, axis=1)
-    tris = [np.stack([np.full(n_lon, top), idx[0], nxt[0]], 1)]
-    a, b, c, d = idx[:-1], nxt[:-1], idx[1:], nxt[1:]
-    tris.append(np.stack([a, c, b], -1).reshape(-1, 3))
-    tris.append(np.stack([b, c, d], -1).reshape(-1, 3))
-    tris.append(np.stack([np.full(n_lon, bottom), nxt[-1], idx[-1]], 1))
-    return pos, np.concatenate(tris).astype(np.int64)
-
-
-def superellipsoid(half_extents: np.ndarray, exponent: float = 0.5, n_lat: int = 8,
-                   n_lon: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """A rounded box: the unit sphere with each coordinate mapped to sign(x)|x|^exponent, then
-    scaled by (3,) half extents. Returns (N, 3) positions and (F, 3) triangles."""
-    pos, tris = uv_sphere(n_lat, n_lon)
-    pos = np.sign(pos) * np.abs(pos) ** exponent
-    return pos * np.asarray(half_extents, float), tris
-
-
-def sweep_tube(centers: np.ndarray, frames: np.ndarray, half_axes: np.ndarray,
-               n_ring: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """An elliptical tube along a polyline, with both ends capped.
-
-    Args:
-        centers: (S, 3) points along the curve.
-        frames: (S, 2, 3) unit in-plane axes of each cross-section.
-        half_axes: (S, 2) ellipse half-axes along those axes.
-    Returns:
-        (S * n_ring + 2, 3) positions and (F, 3) triangles.
-    """
-    ang = np.linspace(0, 2 * np.pi, n_ring, endpoint=False)
-    cs = np.stack([np.cos(ang), np.sin(ang)], -1)  # (R, 2)
-    ring = (centers[:, None, :] + (cs[None, :, 0, None] * half_axes[:, None, 0, None])
-            * frames[:, None, 0] + (cs[None, :, 1, None] * half_axes[:, None, 1, None])
-            * frames[:, None, 1])
-    s = len(centers)
-    pos = np.concatenate([ring.reshape(-1, 3), centers[:1], centers[-1:]])
-    idx = np.arange(s * n_ring).reshape(s, n_ring)
-    nxt = np.roll(idx, -1, axis=1)
-    a, b, c, d = idx[:-1], nxt[:-1], idx[1:], nxt[1:]
-    side = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
-                           np.stack([b, d, c], -1).reshape(-1, 3)])
-    cap0 = np.stack([np.full(n_ring, s * n_ring), nxt[0], idx[0]], 1)
-    cap1 = np.stack([np.full(n_ring, s * n_ring + 1), idx[-1], nxt[-1]], 1)
-    tris = np.concatenate([side, cap0, cap1]).astype(np.int64)
-    return pos, _orient_outward(pos, tris)
-
-
-def _orient_outward(pos: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Flip all triangles if the closed surface's signed volume is negative."""
-    t = pos[tris]
-    vol = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum()
-    return tris if vol >= 0 else tris[:, ::-1].copy()
-
-
-def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    pos, tris, off = [], [], 0
-    for p, t in parts:
-        pos.append(p)
-        tris.append(t + off)
-        off += len(p)
-    return np.concatenate(pos), np.concatenate(tris)
 
 
 def _part(name: str, role: str, pos: np.ndarray, tris: np.ndarray, color: tuple,
@@ -292,7 +215,7 @@ def _dentition(frame: MouthFrame, upper: bool, half_width: float, depth: float, 
         c2 = p2[k] - nrm[k] * t_all[k] / 2  # labial surface on the arch, centre behind it
         center = np.array([c2[0], sign * h_all[k] / 2, front + c2[1]])
         parts.append((center + box @ np.stack([ex, ey, ez]), tris))
-    pos, tris = _merge(parts)
+    pos, tris = merge(parts)
     # Gum tube: along the same arch, over the roots, slightly beyond the last molars.
     total = mid[-1] + widths[-1] / 2
     g_len = np.linspace(-total * 1.02, total * 1.02, 41)
