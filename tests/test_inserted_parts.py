@@ -307,3 +307,24 @@ def test_inserted_eyeballs_export_with_their_iris_texture(ict_dir: Path, tmp_pat
         assert count_errors(validate_gltf(out)) == 0
     except ValidatorMissing:
         pass
+
+
+def test_partial_eye_gets_a_hidden_sclera_backing(ict_dir: Path):
+    """ICT with the back halves of its eyeballs cut away: the front is found as the eye, a
+    plain sclera backs it, fitted behind the front so that nothing changes at neutral."""
+    v, f = ict_neutral(ict_dir)
+    back = np.zeros(len(v), bool)
+    for ball in (EYEBALL_POS_X, EYEBALL_NEG_X):
+        c, _, _ = fit_sphere(v[ball])
+        back[ball[v[ball, 2] < c[2]]] = True
+    mesh = _weld(v, f[~back[f].any(1)], "front_eyes.obj")
+    base = ict_landmarks(ict_dir, ict_welded(ict_dir))
+    lm = replace(base, face=np.full(478, -1))
+    eyes = find_eyes(mesh, lm)
+    assert [e.fused for e in eyes] == [False, False]
+    backings = [x for e in eyes for x in e.extras]
+    assert [x.role for x in backings] == ["sclera_backing", "sclera_backing"]
+    for e, x in zip(eyes, backings):
+        assert np.linalg.norm(x.positions - e.center, axis=1).max() < e.radius
+    diff = neutral_difference(mesh.vertices, mesh.faces, backings, lm)
+    assert diff["differ"] == 0
