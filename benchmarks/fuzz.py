@@ -136,7 +136,6 @@ class Run:
         if self.fresh:
             self.proc.returncode = code  # reaped here, not by Popen
         err = self.err_path.read_text(errors="replace")
-        self.err_path.unlink()
         verr = validator_errors(self.out) if code == 0 and self.out.is_file() else None
         result = {"name": self.m.name, "class": self.m.klass, "seed": self.m.seed,
                   "detect": self.detect, "exit": code, "seconds": round(seconds, 2),
@@ -144,6 +143,8 @@ class Run:
                   "last_line": ([ln for ln in err.splitlines() if ln.strip()] or [""])[-1][:200]}
         if result["verdict"] in ("ok", "rejected"):
             shutil.rmtree(self.folder, ignore_errors=True)
+        else:  # kept for a look, stderr beside the input (the verdict has looked already)
+            self.err_path.rename(self.folder / "stderr.log")
         return result
 
 

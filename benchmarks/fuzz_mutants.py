@@ -378,8 +378,9 @@ CLASSES: tuple[str, ...] = ("byte flips", "truncation", "GLB chunk lie", "access
 def verdict(code: int | None, stderr: str, mesh: Path, out: Path, before: dict[str, str],
             validator_errors: int | None) -> str:
     """"ok" (exit 0, a validator-clean output), "rejected" (exit 2-6, one error line, nothing
-    left), or what broke the contract. Lines other than the error must be our own warnings,
-    which start with the input's path. ``before``: file -> sha256 of the inputs."""
+    left), or what broke the contract. Beside a rejection's error line only our own warnings
+    may come, which start with the input's path; a success may log pipeline warnings, but no
+    error line and no Python warning. ``before``: file -> sha256 of the inputs."""
     if code is None:
         return "hang"
     if "Traceback" in stderr:
@@ -391,12 +392,14 @@ def verdict(code: int | None, stderr: str, mesh: Path, out: Path, before: dict[s
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     errors = [ln for ln in lines if ln.startswith(("error:", "internal error:"))]
     foreign = [ln for ln in lines if ln not in errors and not ln.startswith(str(mesh))]
-    if code == 0:
+    if code == 0:  # warnings of the pipeline may come (one line each), errors may not
         if not out.is_file():
             return "exit 0, no output"
         if validator_errors:
             return "exit 0, invalid output"
-        return "extra stderr" if foreign or errors else ("leftovers" if leftovers else "ok")
+        if errors or any("Warning:" in ln for ln in lines):
+            return "error or Python warning on stderr"
+        return "leftovers" if leftovers else "ok"
     if not 2 <= code <= 6:
         return f"exit {code}"
     if out.exists() or leftovers:

@@ -628,3 +628,13 @@ def test_batch_summary_one_line_per_head(tmp_path, capsys, monkeypatch):
     assert len(table) == 1 + 3 + 4 + 1, stdout  # title, head rule/names/rule, 4 rows, bottom
     assert "│ good.glb " in stdout and "ok: 1 targets" in stdout
     assert sorted(p.name for p in out.iterdir()) == ["good_rigged.glb"]
+
+
+def test_ply_body_longer_than_its_header(tmp_path):
+    """A header whose x became a double reads the body wrongly: refuse, do not rig garbage."""
+    p = make_ply(tmp_path)
+    data = p.read_bytes()
+    p.write_bytes(data + b"\x01\x02\x03\x04")
+    _raises(MeshFormatError, "more than its header declares", p)
+    p.write_bytes(data + b"\n")  # a trailing newline is no disagreement
+    assert load_asset(p).num_triangles

@@ -9,6 +9,7 @@ Conventions:
 - Vertex colors ``red/green/blue[/alpha]`` (uchar -> /255, float kept) become ``colors``.
 - UVs from ``s,t`` / ``u,v`` / ``texture_u,texture_v`` / ``texture_s,texture_t``; v is
   flipped to the glTF convention (``1 - v``), as for OBJ.
+- A binary body longer than its header declares is refused (header and body disagree).
 - Binary faces of mixed polygon sizes are walked face by face (uniform sizes, the usual case,
   are read in one numpy call).
 """
@@ -272,6 +273,9 @@ def parse_ply(data: bytes, path: Path) -> Primitive:
         order = "<" if fmt == "binary_little_endian" else ">"
         for el in elements:
             values[el.name], offset = _read_binary(data, offset, el, order, path)
+        if data[offset:].strip(b"\0 \t\r\n"):
+            raise MeshFormatError(f"{path}: PLY body has {len(data) - offset} bytes more than "
+                                  "its header declares (the header and body disagree)")
     if "vertex" not in values:
         raise MeshFormatError(f"{path}: PLY has no 'vertex' element")
     vert = values["vertex"]
