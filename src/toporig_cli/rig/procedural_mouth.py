@@ -310,7 +310,7 @@ def build_inner_mouth(landmarks: LandmarkSet, up: np.ndarray | None = None,
         parts.append(_part(f"gums_{jaw}", f"gums_{jaw}", world(gpos), gtris, GUM_COLOR, w))
         parts.append(_part(f"teeth_{jaw}", f"teeth_{jaw}", world(tpos), ttris, TEETH_COLOR, w))
     parts.append(_part("tongue", "tongue", world(tongue), stris, TONGUE_COLOR, 1.0))
-    if skin is None:
+    if skin is None or len(skin.faces) == 0:
         return parts
     return _fitted(parts, fr, landmarks, skin, jaw_poses)
 
