@@ -155,6 +155,10 @@ def rig_cli(
     names: Annotated[str, typer.Option(
         help="Target names: ict (53, ICT order) or arkit (Apple's 52).")] = "ict",
     no_gaze: Annotated[bool, typer.Option("--no-gaze", help="No eyeLook targets.")] = False,
+    gaze: Annotated[str, typer.Option(
+        "--gaze", help="follow: the eyeLook targets turn the eyeballs and the lids ride along "
+        "(ICT's eyeLook skin motion, scaled to --gaze-max-deg); rigid: eyeballs only, for rigs "
+        "that drive their own lids.")] = "follow",
     no_mouth: Annotated[bool, typer.Option(
         "--no-mouth", help="Do not insert an inner mouth.")] = False,
     replace_mouth: Annotated[bool, typer.Option(
@@ -214,7 +218,9 @@ def rig_cli(
         raise InputError(f"{output}: the output must be .glb or .gltf")
     if model not in ("toporig", "paper"):
         raise InputError(f"--model must be toporig or paper, got {model!r}")
-    opts = RigOptions(model=model, names=names, gaze=not no_gaze, mouth=not no_mouth,
+    if gaze not in ("follow", "rigid"):
+        raise InputError(f"--gaze must be follow or rigid, got {gaze!r}")
+    opts = RigOptions(model=model, gaze_mode=gaze, names=names, gaze=not no_gaze, mouth=not no_mouth,
                       replace_mouth=replace_mouth, controls=wanted, gaze_max_deg=limits,
                       landmarks_path=landmarks, device=dev, up=parse_axis(up, "--up"),
                       forward=parse_axis(forward, "--forward"))

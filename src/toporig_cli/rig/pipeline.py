@@ -9,9 +9,9 @@ Stages (each timed into ``RigResult.timings``):
    result scatters back to the input's primitives, so split copies move identically.
 2. ``landmarks``: MediaPipe detection (``landmarks.pipeline``), or a user file re-anchored onto
    the welded surface by closest point (``anchor_points``).
-3. ``eyes``: eye components and sphere fits, inserted eyeballs where an eye is fused or missing
-   (``rig.gaze.find_eyes``). A fused eye's surface is left as it is: the inserted eyeball sits
-   behind it, so its rotation only shows where the face has an opening.
+3. ``eyes``: eye components and sphere fits, inserted eyeballs where an eye is fused, missing or
+   an empty socket (``rig.gaze.find_eyes``, ``rig.eyeball``), shrunk or set back until no point
+   of it shows in front of the skin at neutral (``rig.cavity``), or left out.
 4. ``mouth_detect``: the input's own teeth/tongue/mouth bag (``rig.mouth.find_oral_geometry``).
 5. ``prior`` (+ ``features``, ``network``): the 45 expression controls. The default model
    (``--model toporig``) carries the bundled template's expressions onto the welded mesh at
@@ -20,8 +20,9 @@ Stages (each timed into ``RigResult.timings``):
    network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
    network's eye motion is suppressed for gaze, App. C); gaze = rigid rotations about each
-   sphere centre (no lid-follow: the network is not trained on the 8 gaze controls, so the skin
-   does not move for them); the lower jaw's rigid motion per control is the Kabsch fit of the
+   sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
+   by the prior, scaled to the applied angle and kept out of the turned eyeball
+   (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
    chin and lower-lip landmarks (only the 4 jaw controls move teeth, ``rig.mouth.JAW_CONTROLS``);
    the input's oral parts and every inserted part move by it, weighted by their jaw weight.
 7. ``names``: ICT order and names, or Apple's 52 ARKit names (browInnerUp and cheekPuff are
@@ -75,6 +76,9 @@ class RigOptions:
         chunk: controls decoded per network call (None: from the vertex count).
         model: "toporig" (the correspondence prior corrected by the network's residual) or
             "paper" (the paper's network alone); picks the bundled weights when none are given.
+        gaze_mode: "follow" (the lids ride with the eyeballs: ICT's eyeLook skin motion from
+            the prior, ``rig.lid_follow``) or "rigid" (eyeballs only, for users who drive their
+            own lids; the paper model is always rigid).
     """
 
     names: str = "ict"
@@ -89,6 +93,7 @@ class RigOptions:
     device: str = "cpu"
     chunk: int | None = None
     model: str = "toporig"
+    gaze_mode: str = "follow"
 
 
 class _Timer:
@@ -258,6 +263,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
     from toporig_cli.rig import gaze as gz
     from toporig_cli.rig import mouth as mo
+    from toporig_cli.rig.lid_follow import lid_follow_targets
     from toporig_cli.rig.procedural_mouth import build_inner_mouth
 
     opts = options or RigOptions()
@@ -356,6 +362,8 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                 info["mouth"] = "inserted" + (" (input's kept, jaw-coupled)" if has_oral else "")
             except LandmarkError as exc:
                 log.warning("%s: no inner mouth: %s", asset.path, exc)
+                if "not inserted" in str(exc):
+                    info["mouth"] = "not inserted (no room behind the lips)"
         if has_oral:
             info["oral_parts"] = {k: int(len(getattr(oral, k))) for k in
                                   ("upper_teeth", "lower_teeth", "tongue", "bag", "mixed")}
@@ -374,6 +382,10 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
             welded_g, extra_g = gz.eye_gaze_targets(e, mesh.vertices, up, forward,
                                                     opts.gaze_max_deg)
             gaze_cache[e_i] = (welded_g, extra_g)
+        lids = (lid_follow_targets(gaze_skin, eyes, mesh.vertices, up, forward,
+                                   opts.gaze_max_deg, rigid=np.concatenate([eye_ids, oral_ids]))
+                if gaze_skin else {})
+        info["gaze"] = "lids follow" if lids else "rigid eyeballs"
         tongue_src = None
         for j, (name, src) in enumerate(zip(names, sources)):
             if not src and name == "tongueOut":
@@ -381,6 +393,8 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                 continue
             for s in src:
                 if s in GAZE:
+                    if s in lids:
+                        deltas[j] += lids[s]
                     for e_i, e in enumerate(eyes):
                         welded_g, extra_g = gaze_cache[e_i]
                         if s in welded_g:
@@ -436,7 +450,7 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
     from toporig_cli.prior.expressions import transfer_expressions
     from toporig_cli.rig.predict import correct_prior, fourier_from_meta
 
-    gaze = [g for g in GAZE if opts.gaze]
+    gaze = [g for g in GAZE if opts.gaze and opts.gaze_mode == "follow"]
     with timer("prior"):
         prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points,
                                      tuple(controls) + tuple(gaze))
