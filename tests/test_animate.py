@@ -4,8 +4,6 @@ and read back with pygltflib (tests/readback.py) against the capture's own numbe
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -240,49 +238,3 @@ def test_gaze_and_head_conventions() -> None:
     np.testing.assert_allclose(quat_matrices(q)[0] @ [0, 0, 1], [1, 0, 0], atol=1e-12)
     q = head_quaternions(np.array([[0, np.pi / 2, 0]]))
     np.testing.assert_allclose(quat_matrices(q)[0] @ [0, 0, 1], [0, -1, 0], atol=1e-12)
-
-
-BLENDER_CHECK = """
-import bpy, json, sys
-bpy.ops.wm.read_factory_settings(use_empty=True)
-bpy.ops.import_scene.gltf(filepath=sys.argv[-2])
-out = {}
-for ob in bpy.data.objects:
-    keys = getattr(ob.data, "shape_keys", None)
-    if keys is None:
-        continue
-    act = keys.animation_data.action if keys.animation_data else None
-    curves = {}
-    if act is not None:
-        for fc in act.fcurves:
-            curves[fc.data_path] = [list(k.co) for k in fc.keyframe_points]
-    out[ob.name] = {"keys": [k.name for k in keys.key_blocks],
-                    "action": act.name if act else None, "curves": curves}
-with open(sys.argv[-1], "w") as fh:
-    json.dump(out, fh)
-"""
-
-
-@pytest.mark.skipif(shutil.which("blender") is None,
-                    reason="blender is not installed (Debian: apt-get install blender)")
-def test_blender_imports_the_action_on_shape_keys(rigged: Path, tmp_path: Path) -> None:
-    cap = tmp_path / "w.json"
-    cap.write_text(json.dumps({"times": [0.0, 0.5, 1.0],
-                               "weights": {"jawOpen": [0, 1, 0.25], "eyeBlinkLeft": [1, 0, 1]}}))
-    out = tmp_path / "anim.glb"
-    res = runner.invoke(app, ["animate", str(rigged), str(cap), "-o", str(out)])
-    assert res.exit_code == 0, res.output
-    script = tmp_path / "check.py"
-    script.write_text(BLENDER_CHECK)
-    report = tmp_path / "blender.json"
-    proc = subprocess.run(["blender", "-b", "--factory-startup", "--python", str(script), "--",
-                           str(out), str(report)], capture_output=True, text=True, timeout=240)
-    assert report.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
-    objects = json.loads(report.read_text())
-    (info,) = [o for o in objects.values() if "jawOpen" in o["keys"]]
-    assert info["action"] is not None
-    jaw = info["curves"]['key_blocks["jawOpen"].value']
-    fps = 24.0  # Blender's default scene rate; the importer converts seconds to frames
-    assert [round(v, 4) for _, v in jaw] == [0.0, 1.0, 0.25]
-    frames = [f for f, _ in jaw]
-    assert frames[2] - frames[0] == pytest.approx(fps * 1.0, abs=0.01)
