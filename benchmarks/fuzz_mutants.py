@@ -326,28 +326,25 @@ def ply_lie(rng: random.Random, data: bytes) -> tuple[str, str, bytes]:
 def _one(rng: random.Random, seed: str, data: bytes, k: int) -> Mutant:
     stem, suffix = seed.rsplit(".", 1)
     main = f"{stem}.{suffix}"
+    files: dict[str, bytes] = {}
     roll = rng.random()
     if roll < 0.15:
-        name, out = byte_flip(rng, data)
-        return Mutant(f"{k:03d}-{stem}-{suffix}-{name}", "byte flips", seed, main, {main: out})
-    if roll < 0.25:
-        name, out = truncate(rng, data)
-        return Mutant(f"{k:03d}-{stem}-{suffix}-{name}", "truncation", seed, main, {main: out})
-    if suffix == "glb":
-        if roll < 0.35:
-            name, out = chunk_lie(rng, data)
-            return Mutant(f"{k:03d}-{stem}-{name}", "GLB chunk lie", seed, main, {main: out})
-        if roll < 0.45:
-            name, extra, uri = image_uri(rng, data)
-            return Mutant(f"{k:03d}-{stem}-{name}", "bad image uri", seed, main,
-                          {main: textured(data, uri), **extra})
+        klass, (name, out) = "byte flips", byte_flip(rng, data)
+    elif roll < 0.25:
+        klass, (name, out) = "truncation", truncate(rng, data)
+    elif suffix == "glb" and roll < 0.35:
+        klass, (name, out) = "GLB chunk lie", chunk_lie(rng, data)
+    elif suffix == "glb" and roll < 0.45:
+        name, files, uri = image_uri(rng, data)
+        klass, out = "bad image uri", textured(data, uri)
+    elif suffix == "glb":
         klass, name, out = json_lie(rng, data)
     elif suffix == "obj":
         klass, name, out = obj_lie(rng, data)
     else:
         klass, name, out = ply_lie(rng, data)
-    safe = re.sub(r"[^A-Za-z0-9_.=-]+", "_", name)[:60]
-    return Mutant(f"{k:03d}-{stem}-{suffix}-{safe}", klass, seed, main, {main: out})
+    safe = re.sub(r"[^A-Za-z0-9_.=-]+", "_", name)[:60]  # a folder name
+    return Mutant(f"{k:03d}-{stem}-{suffix}-{safe}", klass, seed, main, {main: out, **files})
 
 
 def mutants(n: int, seed: int = 0, seeds: tuple[str, ...] = SEEDS,

@@ -270,6 +270,19 @@ def test_gltf_accessor_lies(tmp_path, edit, needle):
     _raises(MeshFormatError, re.escape(needle), _rewrite(p, doc))
 
 
+@pytest.mark.parametrize("edit, needle", [
+    (lambda d: d["meshes"][0]["primitives"][0].update(material=2**63), "primitives[0].material"),
+    (lambda d: d["textures"][0].update(source=5), "textures[0].source"),
+    (lambda d: d["nodes"][0]["children"].append(99), "nodes[0].children[2]"),
+    (lambda d: d["meshes"][0]["primitives"][0].update(mode=9), "primitives[0].mode"),
+])
+def test_gltf_unresolved_references(tmp_path, edit, needle):
+    """An index to nothing would be copied into the output, which the validator refuses."""
+    p, doc = _gltf_doc(tmp_path)
+    edit(doc)
+    _raises(MeshFormatError, re.escape(needle), _rewrite(p, doc))
+
+
 @pytest.mark.parametrize("uri, needle", [(".", "names a folder"), ("sub", "names a folder"),
                                          ("gone.png", "not found")])
 def test_gltf_image_uri_that_is_no_file(tmp_path, uri, needle):

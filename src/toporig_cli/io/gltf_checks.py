@@ -83,6 +83,7 @@ def check_structure(doc: dict, path: Path) -> None:
     _check_nodes(doc, path)
     _check_meshes(doc, path)
     _check_animations(doc, path)
+    _check_references(doc, path)
     for i, img in enumerate(doc.get("images", [])):
         if "uri" in img and (not isinstance(img["uri"], str) or not img["uri"].strip()):
             raise _bad(path, f"images[{i}].uri", "is not a non-empty string")
@@ -249,6 +250,66 @@ def _check_attribute(accessors: list, name: str, index: Any, quantized: bool, pa
         raise _bad(path, where, f"(accessor {index}) holds {label} components; {name} allows "
                    f"{allowed}" + ("" if quantized or not extra else
                                    " (more with KHR_mesh_quantization)"))
+
+
+_TEXTURE_SLOTS = ("normalTexture", "occlusionTexture", "emissiveTexture")
+_PBR_SLOTS = ("baseColorTexture", "metallicRoughnessTexture")
+
+
+def _references(doc: dict):
+    """(JSON place, value, what it must index) of every reference the output keeps as is."""
+    for i, node in enumerate(doc.get("nodes", [])):
+        for key, target in (("mesh", "meshes"), ("skin", "skins"), ("camera", "cameras")):
+            if key in node:
+                yield f"nodes[{i}].{key}", node[key], target
+        for j, child in enumerate(node.get("children", [])):
+            yield f"nodes[{i}].children[{j}]", child, "nodes"
+    for i, scene in enumerate(doc.get("scenes", [])):
+        for j, n in enumerate(scene.get("nodes", []) if isinstance(scene.get("nodes", []), list)
+                              else [None]):
+            yield f"scenes[{i}].nodes[{j}]", n, "nodes"
+    if "scene" in doc:
+        yield "scene", doc["scene"], "scenes"
+    for i, mesh in enumerate(doc.get("meshes", [])):
+        for j, prim in enumerate(mesh.get("primitives", [])):
+            if "material" in prim:
+                yield f"meshes[{i}].primitives[{j}].material", prim["material"], "materials"
+    for i, tex in enumerate(doc.get("textures", [])):
+        for key, target in (("source", "images"), ("sampler", "samplers")):
+            if key in tex:
+                yield f"textures[{i}].{key}", tex[key], target
+    for i, img in enumerate(doc.get("images", [])):
+        if "bufferView" in img:
+            yield f"images[{i}].bufferView", img["bufferView"], "bufferViews"
+    for i, mat in enumerate(doc.get("materials", [])):
+        pbr = mat.get("pbrMetallicRoughness") or {}
+        slots = [(f"materials[{i}].{k}", mat.get(k)) for k in _TEXTURE_SLOTS] + [
+            (f"materials[{i}].pbrMetallicRoughness.{k}", pbr.get(k) if isinstance(pbr, dict)
+             else None) for k in _PBR_SLOTS]
+        for where, slot in slots:
+            if slot is not None:
+                yield f"{where}.index", slot.get("index") if isinstance(slot, dict) else slot, \
+                    "textures"
+    for i, skin in enumerate(doc.get("skins", [])):
+        for j, joint in enumerate(skin.get("joints", []) if isinstance(skin.get("joints"), list)
+                                  else [None]):
+            yield f"skins[{i}].joints[{j}]", joint, "nodes"
+        for key, target in (("skeleton", "nodes"), ("inverseBindMatrices", "accessors")):
+            if key in skin:
+                yield f"skins[{i}].{key}", skin[key], target
+
+
+def _check_references(doc: dict, path: Path) -> None:
+    """Every index the output keeps must point at something (the validator's
+    UNRESOLVED_REFERENCE), and a primitive's mode must be one of glTF's seven."""
+    for where, value, target in _references(doc):
+        if not is_index(value, len(doc.get(target, []) or [])):
+            raise _bad(path, where, f"is {value!r}, not an index into {target}")
+    for i, mesh in enumerate(doc.get("meshes", [])):
+        for j, prim in enumerate(mesh.get("primitives", [])):
+            if "mode" in prim and not is_index(prim["mode"], 7):
+                raise _bad(path, f"meshes[{i}].primitives[{j}].mode", f"is {prim['mode']!r}, "
+                           "not 0-6")
 
 
 def _check_animations(doc: dict, path: Path) -> None:
