@@ -155,7 +155,9 @@ def compare(before: str, after: str) -> str:
                      f"| {b['seconds']:.1f} | {a['seconds']:.1f} |")
     longest = [max((len(c.get("message", "")) for c in run["cases"]), default=0)
                for run in runs]
-    lines += ["", f"Longest failure message: {longest[0]} characters before, {longest[1]} after."]
+    lines += ["", "Longest failure message: " + ", ".join(
+        f"{n} characters {when}" if n else f"no failure {when}"
+        for n, when in zip(longest, ("before", "after")))]
     return "\n".join(lines)
 
 
