@@ -64,6 +64,7 @@ class PriorConfig:
     normal_min: float = 0.35
     sides: bool = True
     smooth: int = 2
+    smooth_lids: bool = False
 
 
 @dataclass
@@ -175,6 +176,9 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
     region = head_group * 64 + head_lab
+    if not config.smooth_lids:  # the lid margins keep their full closure
+        lids = head_lab > 2
+        region[lids] = -1 - np.flatnonzero(lids)
     for g, lab in {(int(g), int(lab)) for g, lab in zip(head_group, head_lab)}:
         sel = np.flatnonzero((head_group == g) & (head_lab == lab))
         allowed = tri_group == g
