@@ -29,6 +29,10 @@ def preview_cli(
     up: Annotated[str | None, typer.Option(help="The head's up axis; searched when not "
                                            "given.")] = None,
     forward: Annotated[str | None, typer.Option(help="The face's direction.")] = None,
+    columns: Annotated[int | None, typer.Option(help="Cells per row (default 8).", min=1,
+                                                max=64)] = None,
+    cell: Annotated[int | None, typer.Option(help="Cell size in pixels (default 200).", min=64,
+                                             max=1024)] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite the PNG.")] = False,
 ) -> None:
     """Render the neutral and every morph target (weight 1) of RIGGED into one labelled PNG
@@ -50,8 +54,9 @@ def preview_cli(
     check_output(output, force, tuple(rigged))
     names = _with_aliases([n.strip() for n in controls.split(",") if n.strip()]) \
         if controls else None
+    size = {k: v for k, v in (("cell", cell), ("columns", columns)) if v is not None}
     sheets = [glb_contact_sheet(r, names, heatmap, parse_axis(up, "--up"),
-                                parse_axis(forward, "--forward")) for r in rigged]
+                                parse_axis(forward, "--forward"), **size) for r in rigged]
     width = max(s.shape[1] for s in sheets)
     sheet = np.concatenate([np.pad(s, ((0, 0), (0, width - s.shape[1]), (0, 0)))
                             for s in sheets])

@@ -132,18 +132,19 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
     # 3. correspond
     normals = vertex_normals(tv, faces)
-    face, bary, dist, head_side, region = _correspond(warped, tmpl, tv, faces, normals, tlm,
-                                                      config)
+    face, bary, dist, head_group, head_lab = _correspond(warped, tmpl, tv, faces, normals,
+                                                         tlm, config)
     # 4. carry
     corners = tmpl.faces[face]
     expr = tmpl.deltas[kidx]
     out = np.einsum("vj,kvjc->kvc", bary.astype(np.float32), expr[:, corners])
-    out = smooth_within(out, faces, region, config.smooth)
+    frozen = head_lab > 2 if not config.smooth_lids else np.zeros(len(tv), bool)
+    out = smooth_within(out, faces, head_group, head_lab, frozen, config.smooth)
     deltas = to_t.inverse().apply_vectors(out).astype(np.float32)
     height = float(np.ptp(tmpl.vertices[:, 1]))
     agree = np.einsum("vc,vc->v", unit_face_normals(warped, tmpl.faces)[face], normals)
     band = near_seams(tv, tlm, MEDIAPIPE_SEAMS, SEAM_RADIUS)
-    confidence = np.stack([dist / (0.1 * height), agree, head_side, band], 1)
+    confidence = np.stack([dist / (0.1 * height), agree, side_of(head_lab), band], 1)
     return Prior(deltas=deltas, controls=tuple(controls), confidence=confidence.astype(np.float32),
                  face=face, bary=bary)
 
@@ -152,8 +153,8 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
                 normals: np.ndarray, tlm: np.ndarray, config: PriorConfig
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closest compatible template point of every head vertex: face (V,), bary (V, 3),
-    dist (V,) (template units), the head vertices' side (V,) in {-1, 0, 1} and their region
-    (V,) (part and seam label: what ``smooth_within`` must not average across).
+    dist (V,) (template units), and the head vertices' part group (V,) and seam label (V,)
+    (``seam_labels``; 0 outside the seam bands).
 
     Compatible: the same part (each connected component of the head takes the template part
     most of its vertices are nearest to, so a separate eyeball never takes lid motion and a lid
@@ -175,10 +176,6 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
-    region = head_group * 64 + head_lab
-    if not config.smooth_lids:  # the lid margins keep their full closure
-        lids = head_lab > 2
-        region[lids] = -1 - np.flatnonzero(lids)
     for g, lab in {(int(g), int(lab)) for g, lab in zip(head_group, head_lab)}:
         sel = np.flatnonzero((head_group == g) & (head_lab == lab))
         allowed = tri_group == g
@@ -187,19 +184,22 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
                                         config.candidates, config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
-    return face, bary, dist, side_of(head_lab).astype(np.float64), region
+    return face, bary, dist, head_group, head_lab
 
 
-def smooth_within(deltas: np.ndarray, faces: np.ndarray, region: np.ndarray,
-                  passes: int) -> np.ndarray:
-    """``passes`` rounds of d <- (d + mean of one-ring neighbours in the same region) / 2 on
-    (K, V, 3) deltas; edges between regions (parts, lip/lid sides) are cut."""
+def smooth_within(deltas: np.ndarray, faces: np.ndarray, group: np.ndarray, label: np.ndarray,
+                  frozen: np.ndarray, passes: int) -> np.ndarray:
+    """``passes`` rounds of d <- (d + mean of one-ring neighbours) / 2 on (K, V, 3) deltas,
+    over edges within one part that do not join the two sides of a seam (both ends labelled,
+    differently: upper and lower lip never average); ``frozen`` (V,) vertices keep theirs."""
     if passes <= 0 or len(faces) == 0:
         return deltas
     import scipy.sparse as sp
 
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = e[region[e[:, 0]] == region[e[:, 1]]]
+    la, lb = label[e[:, 0]], label[e[:, 1]]
+    keep = (group[e[:, 0]] == group[e[:, 1]]) & ~((la > 0) & (lb > 0) & (la != lb))
+    e = e[keep & ~frozen[e[:, 0]] & ~frozen[e[:, 1]]]
     v = deltas.shape[1]
     adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
                         shape=(v, v)).tocsr()

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from toporig_cli.core.weld import WeldedMesh
 from toporig_cli.errors import LandmarkError
@@ -352,3 +353,14 @@ def tongue_out_target(tongue_vertices: np.ndarray, up: np.ndarray, forward: np.n
         d = 0.8 * length
     d = max(d, 0.0)
     return np.tile(d * f - 0.15 * d * u, (len(q), 1))
+
+
+def skin_follow(points: np.ndarray, skin: np.ndarray, skin_ids: np.ndarray, width: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """How an inserted mouth bag (N, 3) follows the lips it is tucked behind: the nearest skin
+    vertex of each point (welded ids from ``skin_ids``, positions ``skin`` (S, 3)) and a weight
+    exp(-(d / (0.15 width))^2) by the distance to it (``width``: mouth-corner distance). Points
+    at the lips move with them (a smile stretches the corners past where a still bag would
+    show), deep ones keep the jaw's rigid motion. Returns (N,) int64 ids and (N,) weights."""
+    d, j = cKDTree(skin).query(points)
+    return skin_ids[j], np.exp(-(d / (0.15 * max(width, 1e-9))) ** 2)

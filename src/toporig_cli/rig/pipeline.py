@@ -377,6 +377,12 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         mouth_d = [np.zeros((k, len(x.positions), 3)) for x in mouth_parts]
         jaw_r = np.tile(np.eye(3), (k, 1, 1))
         jaw_t = np.zeros((k, 3))
+        skin_ids = np.setdiff1d(np.arange(v_count), np.concatenate([eye_ids, oral_ids]))
+        width = float(np.linalg.norm(lm.points[61] - lm.points[291])) \
+            if np.isfinite(lm.points[[61, 291]]).all() else 0.0
+        bag_follow = {m_i: mo.skin_follow(x.positions, mesh.vertices[skin_ids], skin_ids, width)
+                      for m_i, x in enumerate(mouth_parts)
+                      if x.role == "mouth_bag" and width > 0 and len(skin_ids)}
         gaze_cache = {}
         for e_i, e in enumerate(eyes):
             welded_g, extra_g = gz.eye_gaze_targets(e, mesh.vertices, up, forward,
@@ -407,8 +413,11 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                 if mouth_parts:
                     r_, t_ = rot[row[s]], trans[row[s]]
                     for m_i, x in enumerate(mouth_parts):
-                        mouth_d[m_i][j] += mo.rigid_deltas(x.positions, r_[None], t_[None],
-                                                           x.jaw_weight)[0]
+                        rigid = mo.rigid_deltas(x.positions, r_[None], t_[None], x.jaw_weight)[0]
+                        if m_i in bag_follow:
+                            ids, w = bag_follow[m_i]
+                            rigid = (1 - w[:, None]) * rigid + w[:, None] * learned[row[s]][ids]
+                        mouth_d[m_i][j] += rigid
             if len(src) == 1 and src[0] in row:
                 jaw_r[j], jaw_t[j] = rot[row[src[0]]], trans[row[src[0]]]
         if tongue_src is not None:

@@ -187,8 +187,8 @@ def read_rigged(path) -> tuple:
 
 
 def glb_contact_sheet(path, names: Sequence[str] | None = None, heatmap: bool = False,
-                      up: np.ndarray | None = None, forward: np.ndarray | None = None
-                      ) -> np.ndarray:
+                      up: np.ndarray | None = None, forward: np.ndarray | None = None, *,
+                      cell: int = CELL, columns: int = COLUMNS) -> np.ndarray:
     """Contact sheet of a rigged file (``read_rigged``): landmarks are detected to frame the
     face (and find up/forward unless given)."""
     from toporig_cli.errors import InputError
@@ -207,7 +207,8 @@ def glb_contact_sheet(path, names: Sequence[str] | None = None, heatmap: bool = 
                          lm.up, lm.forward, focus=lm.points[lm.valid],
                          vertex_colors=shading.get("vertex_colors"), uv=uv,
                          texture=shading.get("texture") if uv is not None else None,
-                         heatmap=heatmap, title=str(getattr(path, "name", path)))
+                         heatmap=heatmap, title=str(getattr(path, "name", path)), cell=cell,
+                         columns=columns)
 
 
 def opening_mask(camera, points: np.ndarray, extra_loops: Sequence[np.ndarray] = ()
