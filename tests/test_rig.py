@@ -77,7 +77,7 @@ def head(net, tmp_path_factory):
 @pytest.fixture(scope="module")
 def rotated(net, head, tmp_path_factory):
     """A randomly rotated (and shifted) copy of the head, rigged with ARKit names from a plain
-    478 x 3 landmarks list (axes estimated from the points)."""
+    478 x 3 landmarks list (axes estimated from the points) and ``--gaze rigid``."""
     tmp = tmp_path_factory.mktemp("rot")
     rng = np.random.default_rng(3)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
@@ -94,7 +94,7 @@ def rotated(net, head, tmp_path_factory):
     lm_path.write_text(json.dumps([None if not np.isfinite(p).all() else p.tolist()
                                    for p in pts]))
     run = _rig(path, tmp / "rotated_rigged.glb", net,
-               RigOptions(names="arkit", landmarks_path=lm_path))
+               RigOptions(names="arkit", landmarks_path=lm_path, gaze_mode="rigid"))
     run["rotation"] = rot
     return run
 
@@ -177,9 +177,17 @@ def test_gaze_is_rigid_rotation(run):
                                        atol=1e-4 * r)
             ours = res.names[j].endswith(side) == (e["side"] == "left")
             assert (np.abs(d).max() > 0.05 * r) == ours, res.names[j]
-    # skin does not move for gaze; eyes do not move for anything else
+    # gaze moves the skin only around the eyes (the lids follow), or not at all with
+    # --gaze rigid; eyes do not move for anything else
     skin = np.setdiff1d(np.arange(len(mesh.vertices)), eye_ids)
-    assert np.abs(res.deltas[gaze][:, skin]).max() == 0
+    skin_motion = np.linalg.norm(res.deltas[gaze][:, skin], axis=-1).max(0)
+    if res.info["gaze"] == "rigid eyeballs":
+        assert skin_motion.max() == 0
+    else:
+        r = max(e["radius"] for e in eyes)
+        near = np.min([np.linalg.norm(mesh.vertices[skin] - e["center"], axis=1)
+                       for e in eyes], axis=0) < 3.0 * r
+        assert skin_motion.max() > 0.05 * r and skin_motion[~near].max() < 0.02 * r
     other = [i for i in range(len(res.names)) if i not in gaze]
     assert np.abs(res.deltas[other][:, eye_ids]).max() == 0
 
