@@ -101,7 +101,8 @@ def test_broken_image_pairs_folder_is_one_line(tmp_path: Path, capsys, monkeypat
     (pairs / "camera.json").write_text("{not json")
     (pairs / "neutral.png").write_bytes(b"\x89PNG truncated")
     monkeypatch.setattr(sys, "argv", ["toporig", "train", "--data", str(data), "--out",
-                                      str(tmp_path / "r"), "--stage", "2", "--init", str(SHIPPED),
+                                      str(tmp_path / "r"), "--model", "paper", "--stage", "2",
+                                      "--init", str(SHIPPED),
                                       "--image-pairs", str(tmp_path / "pairs"), "--epochs", "1"])
     with pytest.raises(SystemExit) as exc:
         main()
@@ -206,7 +207,8 @@ def test_blink_image_objective_closes_the_eye(ict_data: Path, tmp_path: Path) ->
 def test_train_stage2_command(ict_data: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     res = CliRunner().invoke(app, ["train", "--data", str(ict_data), "--out", str(run),
-                                   "--stage", "2", "--init", str(SHIPPED), "--epochs", "1",
+                                   "--model", "paper", "--stage", "2", "--init", str(SHIPPED),
+                                   "--epochs", "1",
                                    "--image-meshes", "0", "--threads", "1"])
     assert res.exit_code == 0, res.output
     log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]

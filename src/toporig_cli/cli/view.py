@@ -15,7 +15,7 @@ import typer
 
 from toporig_cli.cli.app import app
 from toporig_cli.cli.common import console, console_err
-from toporig_cli.errors import InputError, ToporigError
+from toporig_cli.errors import InputError, Interrupted, ToporigError
 
 MISSING_VISER = ("`toporig view` needs the optional viser package: "
                  "pip install \"toporig-cli[view]\" (or pip install \"viser>=1.0\")")
@@ -70,7 +70,7 @@ def view_cli(
     try:
         while True:
             time.sleep(1.0)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):  # Ctrl-C (or SIGTERM) is how the viewer stops
         pass
     finally:
         viewer.close()
