@@ -89,10 +89,12 @@ def closest_on_surface(src_v: np.ndarray, src_f: np.ndarray, query: np.ndarray,
     _, idx = cKDTree(cent).query(query, k=k)
     idx = idx.reshape(m, k)
     cand = tri_ids[idx]  # (M, C)
-    corners = src_v[src_f[cand]]  # (M, C, 3, 3)
-    pts, bary = closest_point_triangles(query[:, None, :], corners[:, :, 0], corners[:, :, 1],
-                                        corners[:, :, 2])
-    dist = np.linalg.norm(pts - query[:, None, :], axis=-1)  # (M, C)
+    # single precision about each query point: 3x faster, ~1e-7 of the local distances
+    local = (src_v[src_f[cand]] - query[:, None, None, :]).astype(np.float32)  # (M, C, 3, 3)
+    pts, bary = closest_point_triangles(np.zeros((m, 1, 3), np.float32), local[:, :, 0],
+                                        local[:, :, 1], local[:, :, 2])
+    dist = np.linalg.norm(pts, axis=-1).astype(np.float64)  # (M, C)
+    bary = bary.astype(np.float64)
     compatible = np.ones(m, bool)
     if query_normals is not None:
         fn = unit_face_normals(src_v, src_f)[cand]  # (M, C, 3)

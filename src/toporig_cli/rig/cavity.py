@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -142,8 +143,9 @@ class Skin:
             out[idx[~through]] = True
         return out
 
-    @property
+    @cached_property
     def leak(self) -> float:
+        """The neighbour rays' offset: ``LEAK_OFFSET`` of the skin's bounding-box diagonal."""
         return LEAK_OFFSET * float(np.linalg.norm(np.ptp(self.target.vertices, axis=0)))
 
     def _escapes(self, pts: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -106,16 +106,20 @@ def fit_mouth(parts: list[ExtraPrimitive], skin: Skin, poses: Sequence[JawPose],
                         key=lambda c: (c[0] / SETBACKS[-1] + (1 - c[1]) / (1 - NARROWING[-1]),
                                        c[0]))
     fallback = None
-    for back, scale in candidates:
+    hidden_at_neutral = []
+    for back, scale in candidates:  # first pass: stop at the first view that sees anything
         moved = [_transformed(p, pivot, f, scale, back * width) for p in solid]
         if _exposed_count(moved, skin, None, first=True):
             continue
-        worst = sum(_exposed_count(moved, skin, pose) for pose in poses)
-        if worst == 0:
+        if not any(_exposed_count(moved, skin, pose, first=True) for pose in poses):
             fallback = (back, scale, moved, 0)
             break
-        if fallback is None or worst < fallback[3]:
-            fallback = (back, scale, moved, worst)
+        hidden_at_neutral.append((back, scale, moved))
+    if fallback is None:  # none hidden at every jaw pose: the one showing the fewest points
+        for back, scale, moved in hidden_at_neutral:
+            worst = sum(_exposed_count(moved, skin, pose) for pose in poses)
+            if fallback is None or worst < fallback[3]:
+                fallback = (back, scale, moved, worst)
     if fallback is None:
         return MouthFit([], np.nan, np.nan, "not inserted: no inner mouth fits behind the lips")
     back, scale, moved, worst = fallback
