@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from toporig_cli.data import transfer as tr
 from toporig_cli.prior import surface
