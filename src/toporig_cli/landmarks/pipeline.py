@@ -8,6 +8,8 @@
    styles, the sensitive detector and a view framed on the search's landmarks are tried; a face
    spanning under ``REFRAME_BELOW`` of the image is rendered again framed on it.
 3. Side views yawed by ``SIDE_YAWS`` degrees, framed on the frontal landmarks, at ``SIDE_SIZE``.
+   A coloured or a low-poly head is detected in more looks of every view, and the landmarks
+   averaged (``_more_looks``); a low-poly head is rendered smooth (``smooth``).
 4. Lifting (``lift``): per view, rays through the 2D landmarks give face id + barycentrics on
    the given ``faces``; misses, grazing hits and hits whose depth disagrees with MediaPipe's own
    depth are flagged. Each landmark takes the eligible view that sees it most squarely
@@ -58,6 +60,17 @@ SIDE_MARGIN = 1.6
 SIDE_YAWS = (35.0, -35.0)
 MIN_FOUND = 300
 """Fewer lifted landmarks than this means no usable face."""
+LOOKS_AGREE = 0.05
+"""Looks whose landmarks lie further apart than this fraction of the face width (median) are
+not averaged: the first look's landmarks are kept."""
+ALT_STYLE = "key"
+"""Every view of a coloured or a low-poly head is detected in more looks and the landmarks
+averaged (``_more_looks``): painted lips and brows pull MediaPipe's contours off the geometry,
+and a faceted surface makes one detection noisy (detection suite, median error: textured 2.43
+-> 1.76 mm, decimated 3.31 -> 2.41 mm with ``smooth``). Plain heads keep one look, so their
+landmarks (and the template's and ICT's, detected the same way) do not move: a key-light look
+averaged in on every head gave caricatures 2.76 -> 2.57 mm but moved ICT's landmarks by
+0.67 mm (median)."""
 
 
 @dataclass
@@ -104,12 +117,36 @@ def _fail(what: str, tried: list[str], views: int, hint: str = HINT) -> Landmark
     return err
 
 
+def _more_looks(det: FaceDetector, lm: np.ndarray | None, res: RenderResult,
+                target: RayTarget, style: str, shading: dict, crop: tuple | None = None
+                ) -> tuple[np.ndarray | None, int]:
+    """Landmarks ``lm`` (478, 3) detected on ``res`` (in ``style`` and the head's colours)
+    averaged with those of other looks at the same render that agree with them (median distance
+    under ``LOOKS_AGREE`` of the face width): the colour-free look of a coloured head, and
+    ``ALT_STYLE`` without colours on a low-poly one (``RayTarget.subdivision``). Other heads
+    get ``lm`` back, exactly. Returns (landmarks, detector runs)."""
+    if lm is None:
+        return lm, 0
+    looks = []
+    if shading.get("vertex_colors") is not None or shading.get("texture") is not None:
+        looks.append(shade(res, target, style))
+    if target.subdivision is not None:
+        looks.append(shade(res, target, ALT_STYLE if style != ALT_STYLE else STYLES[0]))
+    found = [lm]
+    for rgb in looks:
+        other = detect_cropped(det, rgb, crop)
+        if other is not None and np.median(np.linalg.norm(other[:, :2] - lm[:, :2], axis=1)) \
+                <= LOOKS_AGREE * np.ptp(lm[:, 0]):
+            found.append(other)
+    return np.mean(found, axis=0), len(looks)
+
+
 def _detect_front(dets: list, res: RenderResult, target: RayTarget,
                   styles: tuple[str, ...], shading: dict, crops: tuple, tried: list[str]
                   ) -> tuple[np.ndarray | None, str, FaceDetector | None, int]:
     """First detection on a frontal render over detectors (functions giving one, so the
-    sensitive one starts only when needed) x styles x crops: (landmarks (478, 3) or None,
-    style, detector, views tried)."""
+    sensitive one starts only when needed) x styles x crops (``_more_looks``): (landmarks
+    (478, 3) or None, style, detector, views tried)."""
     views = 0
     for get in dets:
         det = get()
@@ -118,7 +155,8 @@ def _detect_front(dets: list, res: RenderResult, target: RayTarget,
                 views += 1
                 lm = detect_cropped(det, rgb, crop)
                 if lm is not None:
-                    return lm, style, det, views
+                    lm, extra = _more_looks(det, lm, res, target, style, shading, crop)
+                    return lm, style, det, views + extra
     tried.append(f"frontal view at {res.camera.width} px: no face in {views} tries")
     return None, styles[0], None, views
 
@@ -132,7 +170,7 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
                           front_size: int = FRONT_SIZE,
                           side_size: int = SIDE_SIZE) -> LandmarkDetection:
     """``detect_landmarks`` returning the frontal render and 2D detections too."""
-    target = RayTarget(vertices, faces)
+    target = RayTarget(vertices, faces, smooth=True)
     det = detector or shared_detector()
     shading = dict(vertex_colors=vertex_colors, uv=uv, texture=texture)
     tried: list[str] = []
@@ -193,7 +231,8 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
         fcam = frame_mesh(target.vertices, up_v, fwd_v, width=front_size, height=front_size,
                           margin=FRONT_MARGIN, focus=face_pts)
         ffront = render(None, None, fcam, target=target, style=style, **shading)
-        flm = det.detect(ffront.rgb)
+        flm, extra = _more_looks(det, det.detect(ffront.rgb), ffront, target, style, shading)
+        views += 1 + extra
         if flm is not None:
             flift = lift_pixels(target, fcam, flm[:, :2], flm[:, 2])
             if flift.valid.sum() >= lifts[0].valid.sum() - 5:
@@ -205,8 +244,9 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
         scam = frame_mesh(target.vertices, up_v, fwd_v, yaw_deg=yaw, width=side_size,
                           height=side_size, margin=SIDE_MARGIN,
                           focus=face_pts if len(face_pts) >= MIN_FOUND else None)
-        slm = det.detect(render(None, None, scam, target=target, style=style, **shading).rgb)
-        views += 1
+        side = render(None, None, scam, target=target, style=style, **shading)
+        slm, extra = _more_looks(det, det.detect(side.rgb), side, target, style, shading)
+        views += 1 + extra
         if slm is None:
             continue
         lifts.append(lift_pixels(target, scam, slm[:, :2], slm[:, 2]))

@@ -20,7 +20,9 @@ from functools import lru_cache
 import numpy as np
 
 from toporig_cli.errors import InputError
-from toporig_cli.landmarks.shading import base_colors, concavity, light, sample_texture
+from toporig_cli.landmarks.shading import (base_colors, concavity, light, render_heatmap_colors,
+                                           sample_texture)
+from toporig_cli.landmarks.smooth import SMOOTH_BELOW, Subdivision, loop_subdivide
 
 __all__ = ["DEFAULT_BACKGROUND", "DEFAULT_BASE_COLOR", "Camera", "RayTarget", "RenderResult",
            "frame_mesh", "head_frame", "render", "render_heatmap_colors", "sample_texture",
@@ -182,9 +184,12 @@ class RayTarget:
     Args:
         vertices: (V, 3) float positions.
         faces: (F, 3) int triangle indices.
+        smooth: render (``render``) a Loop-subdivided stand-in when the mesh has fewer than
+            ``smooth.SMOOTH_BELOW`` triangles; its hits are reported on the input triangles,
+            and ``intersect`` (landmark lifting) always hits the input surface.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, smooth: bool = False):
         import trimesh
         from trimesh.ray.ray_pyembree import RayMeshIntersector
 
@@ -200,6 +205,12 @@ class RayTarget:
         self._intersector = RayMeshIntersector(mesh)
         self._vertex_normals: np.ndarray | None = None
         self._concavity: np.ndarray | None = None
+        self.subdivision: Subdivision | None = None
+        self.display = self
+        """The surface ``render`` casts rays at: this mesh, or its smooth stand-in."""
+        if smooth and len(self.faces) < SMOOTH_BELOW:
+            self.subdivision = loop_subdivide(self.vertices, self.faces)
+            self.display = RayTarget(self.subdivision.vertices, self.subdivision.faces)
 
     @property
     def vertex_normals(self) -> np.ndarray:
@@ -214,6 +225,19 @@ class RayTarget:
             n = np.linalg.norm(vn, axis=1, keepdims=True)
             self._vertex_normals = vn / np.where(n > 0, n, 1.0)
         return self._vertex_normals
+
+    def normals_at(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """(N, 3) unit vertex normals interpolated at ``bary`` (N, 3) on triangles ``face``
+        (N,); the flat triangle normal where they cancel."""
+        fidx = self.faces[face]
+        n = np.einsum("nk,nkc->nc", bary, self.vertex_normals[fidx])
+        norm = np.sqrt(np.einsum("nc,nc->n", n, n))
+        bad = norm < 1e-9
+        if bad.any():
+            tri = self.vertices[fidx[bad]]
+            n[bad] = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            norm[bad] = np.linalg.norm(n[bad], axis=1)
+        return n / np.maximum(norm, 1e-12)[:, None]
 
     @property
     def concavity(self) -> np.ndarray:
@@ -344,21 +368,12 @@ def render(vertices: np.ndarray | None, faces: np.ndarray | None, camera: Camera
     if width is not None or height is not None:
         camera = camera.resized(width or camera.width, height or camera.height)
     origins, dirs = camera.rays()
-    hit, face, bh, points = target.intersect_hits(origins, dirs)
-    fidx = target.faces[face]  # (N_hit, 3)
-    dh = dirs[hit]  # (N_hit, 3)
-
+    hit, face, bh, points = target.display.intersect_hits(origins, dirs)
     depth = (points - camera.eye) @ camera.forward
-    n = np.einsum("nk,nkc->nc", bh, target.vertex_normals[fidx])
-    norm = np.sqrt(np.einsum("nc,nc->n", n, n))
-    bad = norm < 1e-9
-    if bad.any():  # zero vertex normals: use the flat face normal
-        tri = target.vertices[fidx[bad]]
-        n[bad] = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        norm[bad] = np.linalg.norm(n[bad], axis=1)
-    facing = np.einsum("nc,nc->n", n, dh)
-    # unit length, and flipped to face the camera (two-sided)
-    n *= (np.where(facing > 0, -1.0, 1.0) / np.maximum(norm, 1e-12))[:, None]
+    n = target.display.normals_at(face, bh)
+    n *= np.where(np.einsum("nc,nc->n", n, dirs[hit]) > 0, -1.0, 1.0)[:, None]  # two-sided
+    if target.subdivision is not None:
+        face, bh = target.subdivision.to_parent(face, bh)
 
     res = RenderResult(rgb=np.empty((0, 0, 3), np.uint8), camera=camera, hit=hit,
                        hit_face=face, hit_bary=bh, hit_depth=depth, hit_normal=n)
@@ -375,10 +390,11 @@ def shade(res: RenderResult, target: RayTarget, style: str = "headlight", *,
     without casting rays again; colour arguments as for ``render``. The "cavity" style puts
     the colours' brightness on a skin tint (grey sculpts read as skin)."""
     cam = res.camera
-    color = res._cache.get("albedo")
+    key = ("albedo", vertex_colors is None, texture is None or uv is None)
+    color = res._cache.get(key)
     if color is None:
-        color = res._cache["albedo"] = base_colors(target.faces, res.hit_face, res.hit_bary,
-                                                    base_color, vertex_colors, uv, texture)
+        color = res._cache[key] = base_colors(target.faces, res.hit_face, res.hit_bary,
+                                              base_color, vertex_colors, uv, texture)
     hollow = None
     if style == "cavity":
         lum = color @ LUMA / (DEFAULT_BASE_COLOR @ LUMA)
@@ -390,24 +406,3 @@ def shade(res: RenderResult, target: RayTarget, style: str = "headlight", *,
     rgb[:] = np.clip(np.asarray(background, np.float64) * 255.0 + 0.5, 0, 255).astype(np.uint8)
     rgb[res.hit] = np.clip(color * (255.0 * intensity)[:, None] + 0.5, 0, 255).astype(np.uint8)
     return rgb.reshape(cam.height, cam.width, 3)
-
-
-_HEAT_STOPS = np.array([[0.05, 0.03, 0.53], [0.0, 0.45, 0.95], [0.1, 0.8, 0.55],
-                        [0.95, 0.85, 0.1], [0.85, 0.1, 0.1]])
-
-
-def render_heatmap_colors(values: np.ndarray, vmax: float | None = None,
-                          vmin: float = 0.0) -> np.ndarray:
-    """Map scalars (N,) to (N, 3) uint8 colours, dark blue (vmin) -> red (vmax); NaN -> grey.
-    ``vmax`` defaults to the largest finite value."""
-    v = np.asarray(values, np.float64)
-    finite = np.isfinite(v)
-    if vmax is None:
-        vmax = float(v[finite].max()) if finite.any() else 1.0
-    t = np.clip((v - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
-    t = np.where(finite, t, 0.0) * (len(_HEAT_STOPS) - 1)
-    i = np.minimum(np.floor(t).astype(np.int64), len(_HEAT_STOPS) - 2)
-    f = (t - i)[:, None]
-    rgb = _HEAT_STOPS[i] * (1 - f) + _HEAT_STOPS[i + 1] * f
-    rgb[~finite] = 0.5
-    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)

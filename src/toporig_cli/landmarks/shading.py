@@ -1,5 +1,5 @@
 """Shading of ray-cast hits: base colour (texture, vertex colours or a flat skin tone) times a
-lighting style.
+lighting style; and the colour ramp of error maps (``render_heatmap_colors``).
 
 One ray cast can be shaded several ways (the hits are kept in ``RenderResult``), so the face
 search tries more looks of the same view for the price of one detector call each:
@@ -101,3 +101,24 @@ def light(style: str, normals: np.ndarray, dirs: np.ndarray, camera_rotation: np
         dark = np.clip(CAVITY_GAIN * np.clip(hollow, 0.0, None), 0.0, 0.8)
         return (0.2 + 0.8 * lambert) * (1.0 - dark)
     raise ValueError(f"unknown shading style {style!r}; known: {', '.join(STYLES)}")
+
+
+_HEAT_STOPS = np.array([[0.05, 0.03, 0.53], [0.0, 0.45, 0.95], [0.1, 0.8, 0.55],
+                        [0.95, 0.85, 0.1], [0.85, 0.1, 0.1]])
+
+
+def render_heatmap_colors(values: np.ndarray, vmax: float | None = None,
+                          vmin: float = 0.0) -> np.ndarray:
+    """Map scalars (N,) to (N, 3) uint8 colours, dark blue (vmin) -> red (vmax); NaN -> grey.
+    ``vmax`` defaults to the largest finite value."""
+    v = np.asarray(values, np.float64)
+    finite = np.isfinite(v)
+    if vmax is None:
+        vmax = float(v[finite].max()) if finite.any() else 1.0
+    t = np.clip((v - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
+    t = np.where(finite, t, 0.0) * (len(_HEAT_STOPS) - 1)
+    i = np.minimum(np.floor(t).astype(np.int64), len(_HEAT_STOPS) - 2)
+    f = (t - i)[:, None]
+    rgb = _HEAT_STOPS[i] * (1 - f) + _HEAT_STOPS[i + 1] * f
+    rgb[~finite] = 0.5
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
