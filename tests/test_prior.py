@@ -16,7 +16,8 @@ from toporig_cli.core.weld import weld
 from toporig_cli.io import load_asset
 from toporig_cli.model.inputs import mesh_inputs
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
-from toporig_cli.prior.expressions import CONFIDENCE_CHANNELS, transfer_expressions
+from toporig_cli.prior.expressions import (CLASSICAL, CONFIDENCE_CHANNELS, PriorConfig,
+                                          transfer_expressions)
 from toporig_cli.prior.template import Template, bundled_template, bundled_template_path
 from toporig_cli.rig.predict import correct_prior
 
@@ -99,6 +100,20 @@ def test_prior_moves_the_right_parts(example) -> None:
     assert lid_drop_mm(159) < 0.5
 
 
+def test_registration_brings_the_template_onto_the_head(example) -> None:
+    """The non-rigid refinement leaves the head's vertices much nearer their matched template
+    points than the landmark warp alone (the classical rbf), and the affine delta map keeps
+    the jaw's motion within a few percent of the copied one."""
+    mesh, lm = example
+    refined = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
+    plain = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS, config=CLASSICAL)
+    d_ref, d_plain = (np.median(p.confidence[:, 0]) for p in (refined, plain))
+    print(f"median distance to the template: refined {d_ref:.4f}, plain {d_plain:.4f}")
+    assert d_ref < 0.5 * d_plain
+    jaw = [np.linalg.norm(p.deltas[0], axis=1).max() for p in (refined, plain)]
+    assert 0.8 < jaw[0] / jaw[1] < 1.25
+
+
 def test_untrained_corrective_network_is_exactly_the_prior(example) -> None:
     mesh, lm = example
     p = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
@@ -135,12 +150,18 @@ def test_prior_error_on_a_remeshed_ict_identity(ict_dir) -> None:
     sim, rv, rf = c["sim"], c["rv"], c["rf"]
     head = sim.apply(rv)
     lm = detect_landmarks(head, rf, up=sim.rotation @ [0, 1, 0], forward=sim.rotation @ [0, 0, 1])
-    p = transfer_expressions(head, rf, lm.points, controls.LEARNED)
-    s = score(sim.inverse().apply_vectors(p.deltas), c["ref"], c["to_mm"])
-    mae, zero = np.nanmean(s["mae"]), np.nanmean(s["zero_mae"])
-    print(f"prior MAE {mae:.3f} mm (Q95 {np.nanmean(s['q95']):.3f}), zero {zero:.3f}")
+    maes = []
+    for config in (CLASSICAL, None):
+        p = transfer_expressions(head, rf, lm.points, controls.LEARNED,
+                                 config=config or PriorConfig())
+        s = score(sim.inverse().apply_vectors(p.deltas), c["ref"], c["to_mm"])
+        maes.append(np.nanmean(s["mae"]))
+    mae, zero = maes[1], np.nanmean(s["zero_mae"])
+    print(f"prior MAE {mae:.3f} mm (Q95 {np.nanmean(s['q95']):.3f}), classical {maes[0]:.3f}, "
+          f"zero {zero:.3f}")
     assert mae < PRIOR_MAE_BOUND_MM
     assert mae < PRIOR_VS_ZERO * zero
+    assert mae < maes[0]
 
 
 def test_short_training_beats_the_prior_on_validation(tmp_path) -> None:

@@ -118,11 +118,14 @@ class PriorMethod(Method):
 
 
 def rbf_method(ict: Any, config: Any = None) -> PriorMethod:
-    """``rbf``: the prior's correspondence on ICT FaceKit's own template (no remeshing)."""
+    """``rbf``: classical landmark-RBF transfer (``prior.expressions.CLASSICAL``: TPS warp,
+    side- and normal-aware closest point, deltas copied) from ICT FaceKit itself."""
     from toporig_cli.data.anchors import ict_landmark_anchors
+    from toporig_cli.prior.expressions import CLASSICAL
     from toporig_cli.prior.template import Template
 
-    return PriorMethod(Template.from_ict(ict, ict_landmark_anchors(ict)), config, name="rbf")
+    return PriorMethod(Template.from_ict(ict, ict_landmark_anchors(ict)), config or CLASSICAL,
+                       name="rbf")
 
 
 class FitTransfer(Method):

@@ -5,8 +5,9 @@ Stages of ``transfer_expressions``:
 
 1. ``align``: a trimmed similarity takes the head's landmarks onto the template's
    (``prior.align``); landmarks far off after it (bad detections) leave the warp.
-2. ``warp``: a thin-plate spline takes the template's landmarks onto the head's aligned ones,
-   applied to every template vertex, so the template wraps the head's identity.
+2. ``warp``: a stiff thin-plate spline takes the template's landmarks onto the head's aligned
+   ones, applied to every template vertex, so the template wraps the head's identity; then
+   ``register`` pulls the warped template's skin onto the head's surface (``prior.register``).
 3. ``correspond``: every head vertex takes its closest point on the warped template among
    triangles of the same part (skin, eyeballs, teeth, gums/tongue; per connected component),
    whose normal agrees and, around the lip and lid seams, of the same side (upper lip never
@@ -28,6 +29,7 @@ from toporig_cli.controls import LEARNED
 from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.errors import LandmarkError
 from toporig_cli.prior.align import align_landmarks
+from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
                                      seam_labels)
 from toporig_cli.prior.surface import closest_on_surface, unit_face_normals
@@ -45,9 +47,9 @@ class PriorConfig:
     """Settings of ``transfer_expressions``.
 
     Attributes:
-        smoothing: TPS regularization relative to the landmarks' mean squared spread (1.0:
-            chosen for the ``rbf`` baseline on a built val split; detection noise makes a tight
-            warp hurt).
+        smoothing: TPS regularization relative to the landmarks' mean squared spread (10: a
+            stiff warp, since detection noise makes a tight one hurt and ``register`` fits the
+            surface after it; chosen on a built val split; the classical baseline uses 1.0).
         outlier_ratio: landmarks farther than this x the median residual after the
             similarity leave the warp.
         candidates: template triangles tried per head vertex.
@@ -56,15 +58,24 @@ class PriorConfig:
         smooth: one-ring averaging passes over the carried deltas, along edges whose ends
             share part and side (closest points jump between template triangles; the
             averaging never crosses a lip or lid seam).
+        smooth_lids: average inside the lid bands too.
+        register: the non-rigid refinement of the warped template onto the head's surface
+            (``prior.register``); None skips it.
     """
 
-    smoothing: float = 1.0
+    smoothing: float = 10.0
     outlier_ratio: float = 4.0
     candidates: int = 16
     normal_min: float = 0.35
     sides: bool = True
     smooth: int = 2
     smooth_lids: bool = False
+    register: RegisterConfig | None = RegisterConfig()
+
+
+CLASSICAL = PriorConfig(smoothing=1.0, register=None)
+"""The classical landmark-RBF transfer (eval's ``rbf`` baseline): the TPS warp, side- and
+normal-aware closest point."""
 
 
 @dataclass
@@ -132,8 +143,8 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
     # 3. correspond
     normals = vertex_normals(tv, faces)
-    face, bary, dist, head_group, head_lab = _correspond(warped, tmpl, tv, faces, normals,
-                                                         tlm, config)
+    face, bary, dist, head_group, head_lab, warped = _correspond(warped, tmpl, tv, faces,
+                                                                 normals, tlm, config)
     # 4. carry
     corners = tmpl.faces[face]
     expr = tmpl.deltas[kidx]
@@ -151,10 +162,11 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
 
 def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.ndarray,
                 normals: np.ndarray, tlm: np.ndarray, config: PriorConfig
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, ...]:
     """Closest compatible template point of every head vertex: face (V,), bary (V, 3),
-    dist (V,) (template units), and the head vertices' part group (V,) and seam label (V,)
-    (``seam_labels``; 0 outside the seam bands).
+    dist (V,) (template units), the head vertices' part group (V,) and seam label (V,)
+    (``seam_labels``; 0 outside the seam bands), and the template's vertices (N, 3) after
+    ``config.register`` (the warped ones without it).
 
     Compatible: the same part (each connected component of the head takes the template part
     most of its vertices are nearest to, so a separate eyeball never takes lid motion and a lid
@@ -165,6 +177,7 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     tri_group = tmpl.group[tmpl.faces[:, 0]]
     head_lab = np.zeros(v, np.int64)
     tri_lab = np.zeros(len(tmpl.faces), np.int64)
+    t_lab = np.zeros(len(warped), np.int64)
     if config.sides:
         head_lab = seam_labels(tv, tlm, up, MEDIAPIPE_SEAMS, SEAM_RADIUS, SEAM_DEAD_ZONE)
         head_lab[head_group > 0] = 0
@@ -173,6 +186,9 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
         t_lab[tmpl.group > 0] = 0
         lab3 = t_lab[tmpl.faces]
         tri_lab = np.where((lab3 == lab3[:, :1]).all(1), lab3[:, 0], 0)
+    if config.register:
+        warped = register_template(warped, tmpl.faces, tmpl.group == 0, t_lab, tv, faces,
+                                   head_group[faces[:, 0]] == 0, head_lab, config.register)
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
@@ -184,7 +200,7 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
                                         config.candidates, config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
-    return face, bary, dist, head_group, head_lab
+    return face, bary, dist, head_group, head_lab, warped
 
 
 def smooth_within(deltas: np.ndarray, faces: np.ndarray, group: np.ndarray, label: np.ndarray,

@@ -1,0 +1,98 @@
+"""Non-rigid refinement of the warped template onto the head's surface (the prior's step 2b).
+
+The landmark TPS warp places the template within a few millimetres of the head, but between
+landmarks it slides tangentially, and the expression deltas change fast across lips and lids.
+This stage pulls every template skin vertex toward its closest compatible point on the head
+(same lip/lid side, normals that agree), with a membrane term that keeps the warped
+template's edge vectors and a weak tether to the warped start; the stiffness drops over a few
+rounds (non-rigid ICP, Amberg et al. 2007, in its simplest linear form). Far-off matches
+(a mask cut at the ears, a missing back of the head) are dropped each round.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.prior.surface import closest_on_surface
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """Settings of ``register_template`` (chosen on a built val split).
+
+    Attributes:
+        stiffness: membrane weight per round (relative to the data term), stiff to loose.
+        tether: weight pulling every vertex to its warped start (keeps parts without data).
+        reject: data points farther than this x the median distance of a round are dropped.
+        normal_min: cos of the largest normal disagreement for a data point.
+        candidates: head triangles tried per template vertex.
+    """
+
+    stiffness: tuple[float, ...] = (20.0, 5.0, 2.0, 0.5)
+    tether: float = 0.05
+    reject: float = 3.0
+    normal_min: float = 0.5
+    candidates: int = 8
+
+
+def template_edges(faces: np.ndarray) -> np.ndarray:
+    """Unique undirected edges (E, 2) of a triangle list."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0)
+
+
+def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarray,
+                      t_label: np.ndarray, head_v: np.ndarray, head_f: np.ndarray,
+                      head_allowed: np.ndarray, head_label: np.ndarray,
+                      config: RegisterConfig = RegisterConfig()) -> np.ndarray:
+    """The warped template (N, 3) moved onto the head's surface.
+
+    Args:
+        warped: (N, 3) template after the TPS warp, in the head's aligned frame.
+        t_faces: (T, 3) template triangles; movable: (N,) bool vertices that take data
+            (the skin); t_label: (N,) seam labels of the template (0 outside the bands).
+        head_v, head_f: the head in the same frame; head_allowed: (F,) bool faces to match
+            (its skin); head_label: (V,) the head's seam labels.
+    Returns:
+        (N, 3) float64 registered positions.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import factorized
+
+    n = len(warped)
+    e = template_edges(t_faces)
+    inc = sp.coo_matrix((np.r_[np.ones(len(e)), -np.ones(len(e))],
+                         (np.r_[np.arange(len(e)), np.arange(len(e))], np.r_[e[:, 0], e[:, 1]])),
+                        shape=(len(e), n)).tocsr()
+    lap = (inc.T @ inc).tocsc()
+    rest = lap @ warped
+    f_lab3 = head_label[head_f]
+    f_lab = np.where((f_lab3 == f_lab3[:, :1]).all(1), f_lab3[:, 0], 0)
+    x = warped.copy()
+    for alpha in config.stiffness:
+        normals = vertex_normals(x, t_faces)
+        target = np.zeros_like(x)
+        weight = np.zeros(n)
+        for lab in np.unique(t_label[movable]):
+            sel = np.flatnonzero(movable & (t_label == lab))
+            allowed = head_allowed & ((f_lab == lab) | (f_lab == 0)) if lab else head_allowed
+            if not allowed.any():
+                continue
+            f, b, d, ok = closest_on_surface(head_v, head_f, x[sel], normals[sel], allowed,
+                                             config.candidates, config.normal_min)
+            target[sel] = np.einsum("mj,mjc->mc", b, head_v[head_f[f]])
+            weight[sel] = ok
+        dist = np.linalg.norm(target - x, axis=1)
+        live = weight > 0
+        if not live.any():
+            break
+        weight[dist > config.reject * np.median(dist[live])] = 0.0
+        a = alpha * lap + sp.diags(weight + config.tether)
+        solve = factorized(a.tocsc())
+        rhs = alpha * rest + weight[:, None] * target + config.tether * warped
+        x = np.stack([solve(rhs[:, c]) for c in range(3)], 1)
+    return x
+
