@@ -8,7 +8,7 @@
    styles, the sensitive detector and a view framed on the search's landmarks are tried; a face
    spanning under ``REFRAME_BELOW`` of the image is rendered again framed on it.
 3. Side views yawed by ``SIDE_YAWS`` degrees, framed on the frontal landmarks, at ``SIDE_SIZE``.
-   A coloured or a low-poly head is detected in more looks of every view, and the landmarks
+   A textured or a low-poly head is detected in more looks of every view, and the landmarks
    averaged (``_more_looks``); a low-poly head is rendered smooth (``smooth``).
 4. Lifting (``lift``): per view, rays through the 2D landmarks give face id + barycentrics on
    the given ``faces``; misses, grazing hits and hits whose depth disagrees with MediaPipe's own
@@ -64,13 +64,14 @@ LOOKS_AGREE = 0.05
 """Looks whose landmarks lie further apart than this fraction of the face width (median) are
 not averaged: the first look's landmarks are kept."""
 ALT_STYLE = "key"
-"""Every view of a coloured or a low-poly head is detected in more looks and the landmarks
+"""Every view of a textured or a low-poly head is detected in more looks and the landmarks
 averaged (``_more_looks``): painted lips and brows pull MediaPipe's contours off the geometry,
 and a faceted surface makes one detection noisy (detection suite, median error: textured 2.43
 -> 1.76 mm, decimated 3.31 -> 2.41 mm with ``smooth``). Plain heads keep one look, so their
 landmarks (and the template's and ICT's, detected the same way) do not move: a key-light look
 averaged in on every head gave caricatures 2.76 -> 2.57 mm but moved ICT's landmarks by
-0.67 mm (median)."""
+0.67 mm (median). Vertex-coloured heads keep one look too: their colour-free look gained only
+0.04-0.08 mm (hair cap, grey, eyeless bust) and moved examples/head.glb's rig."""
 
 
 @dataclass
@@ -122,13 +123,13 @@ def _more_looks(det: FaceDetector, lm: np.ndarray | None, res: RenderResult,
                 ) -> tuple[np.ndarray | None, int]:
     """Landmarks ``lm`` (478, 3) detected on ``res`` (in ``style`` and the head's colours)
     averaged with those of other looks at the same render that agree with them (median distance
-    under ``LOOKS_AGREE`` of the face width): the colour-free look of a coloured head, and
+    under ``LOOKS_AGREE`` of the face width): the colour-free look of a textured head, and
     ``ALT_STYLE`` without colours on a low-poly one (``RayTarget.subdivision``). Other heads
     get ``lm`` back, exactly. Returns (landmarks, detector runs)."""
     if lm is None:
         return lm, 0
     looks = []
-    if shading.get("vertex_colors") is not None or shading.get("texture") is not None:
+    if shading.get("texture") is not None and shading.get("uv") is not None:
         looks.append(shade(res, target, style))
     if target.subdivision is not None:
         looks.append(shade(res, target, ALT_STYLE if style != ALT_STYLE else STYLES[0]))
