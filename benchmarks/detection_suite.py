@@ -140,24 +140,27 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def compare(before: str, after: str) -> str:
-    """Markdown: per class, detection rate, median error and seconds of two ``--out`` JSONs."""
-    runs = [json.loads(Path(p).read_text()) for p in (before, after)]
+def compare(paths: list[str], names: list[str]) -> str:
+    """Markdown: per class, detection, median and p90 error and seconds of ``--out`` JSONs
+    (one column per run, named ``names``)."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
     rows = [{r["class"]: r for r in run["classes"]} for run in runs]
-    lines = ["| class | detected before | after | median mm before | after | s/head before "
-             "| after |", "|---|---:|---:|---:|---:|---:|---:|"]
+    cols = ("detected", "median mm", "p90 mm", "s/head")
+    lines = ["| class | " + " | ".join(f"{c} {n}" for c in cols for n in names) + " |",
+             "|---|" + "---:|" * (len(cols) * len(names))]
     for cls in CLASSES:
-        if cls not in rows[0] or cls not in rows[1]:
+        if not all(cls in r for r in rows):
             continue
-        b, a = rows[0][cls], rows[1][cls]
-        lines.append(f"| {cls} | {b['detected']}/{b['cases']} | {a['detected']}/{a['cases']} "
-                     f"| {_fmt(b['median_mm'])} | {_fmt(a['median_mm'])} "
-                     f"| {b['seconds']:.1f} | {a['seconds']:.1f} |")
+        rs = [r[cls] for r in rows]
+        cells = [f"{r['detected']}/{r['cases']}" for r in rs]
+        cells += [_fmt(r["median_mm"]) for r in rs] + [_fmt(r["p90_mm"]) for r in rs]
+        cells += [f"{r['seconds']:.1f}" for r in rs]
+        lines.append(f"| {cls} | " + " | ".join(cells) + " |")
     longest = [max((len(c.get("message", "")) for c in run["cases"]), default=0)
                for run in runs]
     lines += ["", "Longest failure message: " + ", ".join(
         f"{n} characters {when}" if n else f"no failure {when}"
-        for n, when in zip(longest, ("before", "after")))]
+        for n, when in zip(longest, names))]
     return "\n".join(lines)
 
 
@@ -170,11 +173,16 @@ def main() -> None:
     ap.add_argument("--classes", default=None, help="comma-separated subset of the classes")
     ap.add_argument("--out", default=None, help="write OUT.md and OUT.json")
     ap.add_argument("--label", default="", help="a line saying which code was measured")
-    ap.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"),
-                    help="tabulate two --out JSON files instead of running")
+    ap.add_argument("--compare", nargs="+", metavar="JSON",
+                    help="tabulate --out JSON files (oldest first) instead of running")
+    ap.add_argument("--names", default="before,after",
+                    help="comma-separated column names of the --compare runs")
     args = ap.parse_args()
     if args.compare:
-        print(compare(*args.compare))
+        names = args.names.split(",")
+        if len(names) != len(args.compare):
+            ap.error(f"--names gives {len(names)} names for {len(args.compare)} runs")
+        print(compare(args.compare, names))
         return
     from toporig_cli.data.anchors import ict_landmark_anchors
     from toporig_cli.data.ict import load_ict
@@ -214,7 +222,7 @@ def main() -> None:
                                        f"median {r['median_mm']:.1f} mm")
                  for r in records if not (r["found"] and r["correct"])]
         out.with_suffix(".md").write_text(
-            "\n".join(head) + text + f"\n\n{len(records)} heads in {wall:.0f} s wall.\n"
+            "\n".join(head) + "\n" + text + f"\n\n{len(records)} heads in {wall:.0f} s wall.\n"
             + ("\nNot detected:\n" + "\n".join(fails) + "\n" if fails else ""))
         keep = [{k: v for k, v in r.items() if k not in ("errors", "points_cm")}
                 for r in records]
