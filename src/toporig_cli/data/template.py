@@ -3,7 +3,8 @@ ICT file.
 
 Stages of ``build_template``:
 
-1. ``region``: ICT's face/head region, eyeballs, teeth, gums and tongue (``Template.from_ict``).
+1. ``region``: ICT's face/head region with its mouth and eye sockets, eyeballs, teeth, gums and
+   tongue (``Template.from_ict``).
 2. ``reshape``: a mild PCA identity (ICT's expressions are identity-independent deltas).
 3. ``remesh``: curvature-adaptive isotropic remeshing in a mouth-open pose, so lips keep their
    own vertices; every new vertex has a known ICT surface point (``provenance_remesh``), so
@@ -23,7 +24,7 @@ from toporig_cli.data.remesh import RemeshSpec
 from toporig_cli.data.transfer import barycentric_truth, provenance_remesh
 from toporig_cli.data.variants import GROUP_ID
 from toporig_cli.prior.fit import TemplateAnchors
-from toporig_cli.prior.template import GROUPS, Template
+from toporig_cli.prior.template import GROUPS, Template, ict_region
 
 DEFAULT_VERTICES = 30_000
 """Remeshed vertex budget: about ICT's own density around the lids and lips with the adaptive
@@ -36,7 +37,7 @@ def build_template(ict: ICTModel, vertices: int = DEFAULT_VERTICES, coeff_scale:
     from toporig_cli.landmarks import detect_landmarks
 
     base = Template.from_ict(ict, ict_landmark_anchors(ict))
-    region = _region_ids(ict)
+    region, _ = ict_region(ict)
     rng = np.random.default_rng(seed)
     coeffs = rng.normal(0.0, 1.0, len(ict.identity_modes)) * coeff_scale
     neutral = base.vertices + np.tensordot(coeffs, ict.identity_modes[:, region], axes=1)
@@ -56,13 +57,3 @@ def build_template(ict: ICTModel, vertices: int = DEFAULT_VERTICES, coeff_scale:
     return Template(vertices=nv, faces=nf, deltas=deltas, group=group, anchors=anchors,
                     name=f"toporig template (ICT FaceKit identity seed {seed}, "
                          f"{len(nv)} vertices)")
-
-
-def _region_ids(ict: ICTModel) -> np.ndarray:
-    """ICT vertex ids of ``Template.from_ict``'s region, in its order."""
-    from toporig_cli.prior.fit import FIT_REGION
-    from toporig_cli.prior.transfer import CARRIED_PARTS, ict_range
-
-    ids = [np.arange(FIT_REGION[0], FIT_REGION[1] + 1)]
-    ids += [np.arange(*ict_range(ict, part, default)) for part, default in CARRIED_PARTS]
-    return np.sort(np.concatenate(ids))

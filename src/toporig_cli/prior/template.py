@@ -1,8 +1,8 @@
 """The rigged template the prior carries expressions from.
 
 Two kinds, one type:
-- ``Template.from_ict``: ICT FaceKit itself (face/head region, eyeballs, teeth, gums, tongue),
-  for the ``rbf`` baseline and for building;
+- ``Template.from_ict``: ICT FaceKit itself (face/head region with the mouth and eye sockets,
+  eyeballs, teeth, gums, tongue), for the ``rbf`` baseline and for building;
 - the bundled template (``bundled_template``): a head our data pipeline generated from ICT
   (reshaped identity, remeshed, its 53 expressions carried exactly through the remesh; see
   ``data.template``). It ships with the package, so ``toporig rig`` needs no ICT download.
@@ -28,6 +28,26 @@ from toporig_cli.prior.transfer import CARRIED_PARTS, ict_range
 TEMPLATE_FORMAT = "toporig-template/1"
 GROUPS: tuple[str, ...] = ("skin", "eyeballs", "teeth", "gums_tongue")
 """Part group of every template vertex, by index."""
+INNER_SKIN: tuple[tuple[str, tuple[int, int]], ...] = (("mouth_socket", (11248, 13293)),
+                                                        ("eye_sockets", (13294, 14061)))
+"""ICT's skin inside the lips and lids (inclusive ranges), part of the template's skin: a head
+with a mouth bag or eye sockets takes their motion from them (without them, the blink of an
+eye socket's vertices came from the outer lid, at half its size)."""
+
+
+def ict_region(ict: Any) -> tuple[np.ndarray, np.ndarray]:
+    """ICT vertex ids of the template's region (sorted) and their ``GROUPS`` index: the
+    face/head region and ``INNER_SKIN`` as skin, then the carried parts."""
+    group = np.full(len(ict.neutral), -1, np.int64)
+    group[FIT_REGION[0]:FIT_REGION[1] + 1] = 0
+    for part, default in INNER_SKIN:
+        lo, hi = ict_range(ict, part, default)
+        group[lo:hi] = 0
+    for part, default in CARRIED_PARTS:
+        lo, hi = ict_range(ict, part, default)
+        group[lo:hi] = GROUPS.index(part)
+    keep = np.flatnonzero(group >= 0)
+    return keep, group[keep]
 
 
 @dataclass
@@ -55,15 +75,13 @@ class Template:
 
     @classmethod
     def from_ict(cls, ict: Any, anchors: TemplateAnchors) -> "Template":
-        """ICT's face/head region plus its eyeballs, teeth, gums and tongue, re-indexed.
+        """ICT's face/head region and inner skin (``INNER_SKIN``) plus its eyeballs, teeth, gums
+        and tongue, re-indexed.
         ``anchors``: the ICT neutral's landmark embedding (``data.anchors``)."""
         n = len(ict.neutral)
+        keep, kept_group = ict_region(ict)
         group = np.full(n, -1, np.int64)
-        group[FIT_REGION[0]:FIT_REGION[1] + 1] = 0
-        for part, default in CARRIED_PARTS:
-            lo, hi = ict_range(ict, part, default)
-            group[lo:hi] = GROUPS.index(part)
-        keep = np.flatnonzero(group >= 0)
+        group[keep] = kept_group
         new = np.full(n, -1, np.int64)
         new[keep] = np.arange(len(keep))
         tris = np.asarray(ict.triangles, np.int64)
