@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SMOOTH_BELOW = 12_000
+SMOOTH_BELOW = 15_000
 """Meshes with fewer triangles are rendered through ``loop_subdivide`` and detected in two
 looks (``pipeline``). Six ICT identities decimated, orientation given, median error against
 the carried answer: 3.22 -> 2.28 mm at 3k faces, 2.63 -> 2.00 at 5k, 1.78 -> 1.66 at 10k,
-1.70 -> 1.70 at 19k. Not above 12k: on ``examples/cartoon.glb`` (18.9k faces, stylized, sharp
+1.70 -> 1.70 at 19k. Not above 15k: on ``examples/cartoon.glb`` (18.9k faces, stylized, sharp
 lips) the smoothed render moved the landmarks 0.8 mm (median, max 7.5) and ``eval --heads``
 lost 5 of 39 controls for every method (rbf 0.564 -> 0.436; 0.462 with the second look off)."""
 
