@@ -184,3 +184,32 @@ def test_short_training_beats_the_prior_on_validation(tmp_path) -> None:
     best = json.loads((run / "best.json").read_text())["val"]
     for stream in ("ict", "transfer"):
         assert best[stream]["model"]["mae_mm"] < best[stream]["prior"]["mae_mm"]
+
+
+def test_eye_socket_vertices_take_the_sockets_blink(ict_dir) -> None:
+    """A PCA identity in ICT topology with its eye sockets and eyeballs: the blink is carried
+    from the template's own sockets (``INNER_SKIN``). Measured 0.061 mm MAE over the moving
+    vertices; a template without the sockets gives 0.167 (socket vertices drew from the
+    outer lid)."""
+    pytest.importorskip("mediapipe")
+    from toporig_cli.data.build import weld_sample
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.data.variants import VariantSpec, make_variant
+    from toporig_cli.landmarks import detect_landmarks
+
+    ict = load_ict(ict_dir)
+    var = make_variant(ict, VariantSpec(("skin", "eye_sockets", "eyeballs"), neck_cut_y=-12.0))
+    coeffs = np.random.default_rng(1).normal(size=len(ict.identity_modes))
+    neutral = ict.neutral + np.tensordot(coeffs, ict.identity_modes, axes=1)
+    k = controls.ICT_NAMES.index("eyeBlink_L")
+    v, f, d, _ = weld_sample(neutral[var.vertex_ids].astype(np.float64), var.faces,
+                             ict.expressions[[k]][:, var.vertex_ids],
+                             np.zeros(len(var.vertex_ids), bool))
+    lm = detect_landmarks(v, f, up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    p = transfer_expressions(v, f, lm.points, ("eyeBlink_L",))
+    ref = d[0].astype(np.float64)
+    moving = np.linalg.norm(ref, axis=1) > 1e-3  # cm
+    mae_mm = 10.0 * np.abs(p.deltas[0] - ref)[moving].mean()
+    print(f"blink MAE {mae_mm:.3f} mm over {moving.sum()} moving vertices")
+    assert moving.sum() > 500
+    assert mae_mm < 0.1
