@@ -23,16 +23,11 @@ import numpy as np
 from toporig_cli.controls import ICT_NAMES, NUM_CONTROLS
 from toporig_cli.errors import WeightsError
 from toporig_cli.prior.fit import FIT_REGION, TemplateAnchors
-from toporig_cli.prior.transfer import CARRIED_PARTS, ict_range
+from toporig_cli.prior.transfer import CARRIED_PARTS, INNER_SKIN, ict_range
 
 TEMPLATE_FORMAT = "toporig-template/1"
 GROUPS: tuple[str, ...] = ("skin", "eyeballs", "teeth", "gums_tongue")
 """Part group of every template vertex, by index."""
-INNER_SKIN: tuple[tuple[str, tuple[int, int]], ...] = (("mouth_socket", (11248, 13293)),
-                                                        ("eye_sockets", (13294, 14061)))
-"""ICT's skin inside the lips and lids (inclusive ranges), part of the template's skin: a head
-with a mouth bag or eye sockets takes their motion from them (without them, the blink of an
-eye socket's vertices came from the outer lid, at half its size)."""
 
 
 def ict_region(ict: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -174,6 +174,12 @@ CARRIED_PARTS = (("eyeballs", (21451, 24590)), ("teeth", (17039, 21450)),
                  ("gums_tongue", (14062, 17038)))
 """Unfitted ICT parts that ride along with the fit and serve as transfer sources, one source
 group each, so a target's own eyeballs or teeth take ICT's eyeball or teeth motion."""
+INNER_SKIN: tuple[tuple[str, tuple[int, int]], ...] = (("mouth_socket", (11248, 13293)),
+                                                        ("eye_sockets", (13294, 14061)))
+"""ICT's skin inside the lips and lids (inclusive ranges): skin sources of the transfer (carried
+with the fit like the parts above) and skin of the prior's template. A head with a mouth bag
+or eye sockets takes their motion from them; without them, an eye socket's blink came from
+the outer lid, at half its size."""
 
 
 def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
@@ -260,6 +266,12 @@ def fit_and_transfer(target_vertices: np.ndarray, target_faces: np.ndarray,
         src_ids.append(ids)
         src_nrm.append(vertex_normals(full, tris[np.isin(tris, ids).all(1)])[ids])
         src_group.append(np.full(len(ids), g, np.int64))
+    for part, default in INNER_SKIN:
+        ids = np.arange(*ict_range(ict, part, default))
+        full[ids] = _carry_part(neutral, fitted, ids, 1.5, split=part == "eye_sockets")
+        src_ids.append(ids)
+        src_nrm.append(vertex_normals(full, tris[np.isin(tris, ids).all(1)])[ids])
+        src_group.append(np.zeros(len(ids), np.int64))
     src_ids, src_nrm = np.concatenate(src_ids), np.concatenate(src_nrm)
     src_group = np.concatenate(src_group)
     src = full[src_ids]
