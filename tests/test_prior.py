@@ -213,3 +213,34 @@ def test_eye_socket_vertices_take_the_sockets_blink(ict_dir) -> None:
     print(f"blink MAE {mae_mm:.3f} mm over {moving.sum()} moving vertices")
     assert moving.sum() > 500
     assert mae_mm < 0.1
+
+
+def test_upper_teeth_stay_when_the_jaw_opens(ict_dir) -> None:
+    """A closed-mouth ICT identity with its teeth and gums: on jawOpen no upper tooth moves
+    (``jaw_sides``; without it some upper-tooth vertices drew from the lower teeth, 1 mm
+    away, and opened 10 mm with the jaw) and the lower teeth follow the jaw."""
+    pytest.importorskip("mediapipe")
+    from toporig_cli.data.build import weld_sample
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.data.variants import GROUP_ID, VariantSpec, make_variant, vertex_groups
+    from toporig_cli.landmarks import detect_landmarks
+
+    ict = load_ict(ict_dir)
+    var = make_variant(ict, VariantSpec(("skin", "mouth_socket", "gums_tongue", "teeth"),
+                                        neck_cut_y=-12.0))
+    coeffs = np.random.default_rng(1).normal(size=len(ict.identity_modes))
+    neutral = ict.neutral + np.tensordot(coeffs, ict.identity_modes, axes=1)
+    k = controls.ICT_NAMES.index("jawOpen")
+    teeth = vertex_groups(ict)[var.vertex_ids] == GROUP_ID["teeth"]
+    v, f, d, teeth = weld_sample(neutral[var.vertex_ids].astype(np.float64), var.faces,
+                                 ict.expressions[[k]][:, var.vertex_ids], teeth)
+    lm = detect_landmarks(v, f, up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    p = transfer_expressions(v, f, lm.points, ("jawOpen",))
+    ref = np.linalg.norm(d[0], axis=1)
+    upper, lower = teeth & (ref < 0.01), teeth & (ref > 0.5)  # cm
+    motion = np.linalg.norm(p.deltas[0], axis=1)
+    print(f"upper teeth: largest motion {10 * motion[upper].max():.2f} mm; lower teeth error "
+          f"{10 * np.linalg.norm(p.deltas[0] - d[0], axis=1)[lower].mean():.2f} mm")
+    assert upper.sum() > 1000 and lower.sum() > 1000
+    assert motion[upper].max() < 0.05
+    assert np.median(motion[lower] / ref[lower]) > 0.9

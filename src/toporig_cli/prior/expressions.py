@@ -11,7 +11,7 @@ Stages of ``transfer_expressions``:
 3. ``correspond``: every head vertex takes its closest point on the warped template among
    triangles of the same part (skin, eyeballs, teeth, gums/tongue; per connected component),
    whose normal agrees and, around the lip and lid seams, of the same side (upper lip never
-   draws from lower lip), ``prior.surface``.
+   draws from lower lip), ``prior.surface``; a tooth or gum draws from its own jaw.
 4. ``carry``: the template's deltas, barycentric at that point, mapped back to the head's
    frame.
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toporig_cli.controls import LEARNED
+from toporig_cli.controls import ICT_NAMES, LEARNED
 from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.errors import LandmarkError
 from toporig_cli.prior.align import align_landmarks
@@ -33,7 +33,7 @@ from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
                                      seam_labels)
 from toporig_cli.prior.surface import closest_on_surface, unit_face_normals
-from toporig_cli.prior.template import Template, bundled_template, control_index
+from toporig_cli.prior.template import GROUPS, Template, bundled_template, control_index
 from toporig_cli.prior.transfer import component_groups, mesh_components
 
 CONFIDENCE_CHANNELS: tuple[str, ...] = ("distance", "normal_agreement", "side", "seam_band")
@@ -61,6 +61,8 @@ class PriorConfig:
         smooth_lids: average inside the lid bands too.
         register: the non-rigid refinement of the warped template onto the head's surface
             (``prior.register``); None skips it.
+        jaw_sides: a head's teeth and gums draw from the template's parts of their own jaw
+            (``jaw_sides``).
     """
 
     smoothing: float = 10.0
@@ -71,11 +73,12 @@ class PriorConfig:
     smooth: int = 2
     smooth_lids: bool = False
     register: RegisterConfig | None = RegisterConfig()
+    jaw_sides: bool = True
 
 
-CLASSICAL = PriorConfig(smoothing=1.0, register=None)
-"""The classical landmark-RBF transfer (eval's ``rbf`` baseline): the TPS warp, side- and
-normal-aware closest point."""
+CLASSICAL = PriorConfig(smoothing=1.0, register=None, jaw_sides=False)
+"""The classical landmark-RBF transfer (eval's ``rbf`` baseline): the TPS warp, lip/lid side-
+and normal-aware closest point."""
 
 
 @dataclass
@@ -173,7 +176,8 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     never takes the eyeball's), and with ``config.sides`` the same lip/lid side."""
     up = np.array([0.0, 1.0, 0.0])
     v = len(tv)
-    head_group = component_groups(tv, mesh_components(faces, v), warped, tmpl.group)
+    comps = mesh_components(faces, v)
+    head_group = component_groups(tv, comps, warped, tmpl.group)
     tri_group = tmpl.group[tmpl.faces[:, 0]]
     head_lab = np.zeros(v, np.int64)
     tri_lab = np.zeros(len(tmpl.faces), np.int64)
@@ -189,18 +193,52 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     if config.register:
         warped = register_template(warped, tmpl.faces, tmpl.group == 0, t_lab, tv, faces,
                                    head_group[faces[:, 0]] == 0, head_lab, config.register)
+    jaw, t_jaw = jaw_sides(warped, tmpl, tv, comps, head_group) if config.jaw_sides else \
+        (np.full(v, -1), np.full(len(warped), -1))
+    tri_jaw = t_jaw[tmpl.faces[:, 0]]
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
-    for g, lab in {(int(g), int(lab)) for g, lab in zip(head_group, head_lab)}:
-        sel = np.flatnonzero((head_group == g) & (head_lab == lab))
+    keys = {(int(g), int(lab), int(j)) for g, lab, j in zip(head_group, head_lab, jaw)}
+    for g, lab, j in keys:
+        sel = np.flatnonzero((head_group == g) & (head_lab == lab) & (jaw == j))
         allowed = tri_group == g
         if lab and (allowed & ((tri_lab == lab) | (tri_lab == 0))).any():
             allowed &= (tri_lab == lab) | (tri_lab == 0)
+        if j >= 0 and (allowed & (tri_jaw == j)).any():
+            allowed &= tri_jaw == j
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
                                         config.candidates, config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
     return face, bary, dist, head_group, head_lab, warped
+
+
+def jaw_sides(warped: np.ndarray, tmpl: Template, tv: np.ndarray, comps: np.ndarray,
+              head_group: np.ndarray, share: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """Upper (0) or lower (1) jaw of the teeth and gums/tongue, for the head (V,) and the
+    template (N,); -1 elsewhere. A template vertex is lower when jawOpen moves it more than a
+    quarter of its part's largest jawOpen motion; a head component takes the side most of its
+    vertices are nearest to, when at least ``share`` of them agree (a closed mouth puts lower
+    teeth within a millimetre of upper ones, and a tooth must move with its own jaw)."""
+    from scipy.spatial import cKDTree
+
+    motion = np.linalg.norm(tmpl.deltas[ICT_NAMES.index("jawOpen")], axis=1)
+    t_jaw = np.full(len(warped), -1, np.int64)
+    jaw = np.full(len(tv), -1, np.int64)
+    for g in (GROUPS.index("teeth"), GROUPS.index("gums_tongue")):
+        tsel = np.flatnonzero(tmpl.group == g)
+        hsel = np.flatnonzero(head_group == g)
+        if len(tsel) == 0:
+            continue
+        t_jaw[tsel] = motion[tsel] > 0.25 * motion[tsel].max()
+        if len(hsel) == 0:
+            continue
+        near = t_jaw[tsel][cKDTree(warped[tsel]).query(tv[hsel])[1]]
+        ids, inv = np.unique(comps[hsel], return_inverse=True)
+        lower = np.bincount(inv, weights=near, minlength=len(ids)) / np.bincount(inv)
+        side = np.where(lower >= share, 1, np.where(lower <= 1 - share, 0, -1))
+        jaw[hsel] = side[inv]
+    return jaw, t_jaw
 
 
 def smooth_within(deltas: np.ndarray, faces: np.ndarray, group: np.ndarray, label: np.ndarray,
