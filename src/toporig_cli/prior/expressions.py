@@ -199,8 +199,7 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
     dist = np.zeros(v)
-    keys = {(int(g), int(lab), int(j)) for g, lab, j in zip(head_group, head_lab, jaw)}
-    for g, lab, j in keys:
+    for g, lab, j in np.unique(np.stack([head_group, head_lab, jaw], 1), axis=0).tolist():
         sel = np.flatnonzero((head_group == g) & (head_lab == lab) & (jaw == j))
         allowed = tri_group == g
         if lab and (allowed & ((tri_lab == lab) | (tri_lab == 0))).any():
