@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.core.geometry import unique_edges, vertex_normals
 from toporig_cli.prior.surface import closest_on_surface
 
 
@@ -38,12 +38,6 @@ class RegisterConfig:
     candidates: int = 8
 
 
-def template_edges(faces: np.ndarray) -> np.ndarray:
-    """Unique undirected edges (E, 2) of a triangle list."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    return np.unique(e, axis=0)
-
-
 def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarray,
                       t_label: np.ndarray, head_v: np.ndarray, head_f: np.ndarray,
                       head_allowed: np.ndarray, head_label: np.ndarray,
@@ -63,7 +57,7 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
     from scipy.sparse.linalg import factorized
 
     n = len(warped)
-    e = template_edges(t_faces)
+    e = unique_edges(t_faces)
     inc = sp.coo_matrix((np.r_[np.ones(len(e)), -np.ones(len(e))],
                          (np.r_[np.arange(len(e)), np.arange(len(e))], np.r_[e[:, 0], e[:, 1]])),
                         shape=(len(e), n)).tocsr()

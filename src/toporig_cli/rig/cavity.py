@@ -21,6 +21,7 @@ from functools import cached_property
 import numpy as np
 
 from toporig_cli.landmarks.render import RayTarget
+from toporig_cli.prior.fit import boundary_edges
 
 INNER_LIP_LOOP = (78, 191, 80, 81, 82, 13, 312, 311, 310, 415, 308, 324, 318, 402, 317, 14, 87,
                   178, 88, 95)
@@ -171,9 +172,7 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Vertex ids of each closed loop of boundary edges (edges used by one face), in order
     along the loop. A vertex where two loops touch ends the walk there (the loop is kept as
     far as it got)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(e, axis=0, return_counts=True)
-    edges = uniq[count == 1]
+    edges = boundary_edges(faces)
     if len(edges) == 0:
         return []
     nbrs: dict[int, list[int]] = {}
