@@ -42,6 +42,8 @@ NOSE_TIP = 1
 
 log = logging.getLogger(__name__)
 
+MARGIN_MIN_FOUND = 8
+"""Lid-margin landmarks (of 16) that place and size an eye whose corners and iris are lost."""
 DEFAULT_GAZE_MAX_DEG: dict[str, float] = {"up": 25.0, "down": 30.0, "in": 30.0, "out": 35.0}
 """Maximum rotation of each eyeLook control at weight 1, degrees. Human saccade ranges are larger
 (~45-50 deg), but beyond ~30 deg the iris hides under the lids of an unrigged lid, so these keep
@@ -262,11 +264,15 @@ def _landmark_eyes(pts: np.ndarray) -> list[tuple]:
         ring = _valid(pts, spec["ring"])
         corners = pts[list(spec["corners"])]
         contour = _valid(pts, spec["corners"] + spec["lids"])
+        margin = _valid(pts, EYE_LOOPS[k])
         p = iris[0] if len(iris) else (ring.mean(0) if len(ring) >= 2 else None)
         if np.isfinite(corners).all():
             width = float(np.linalg.norm(corners[0] - corners[1]))
         elif len(ring) >= 2:
             width = 2.5 * 2 * float(np.linalg.norm(ring - ring.mean(0), axis=1).mean())
+        elif len(margin) >= MARGIN_MIN_FOUND:  # corners and iris lost (on an eyeball removed)
+            width = float(np.linalg.norm(margin[:, None] - margin[None], axis=2).max())
+            contour = margin
         else:
             width = np.nan
         if p is None and len(contour) == 0 or not np.isfinite(width) or width <= 0:
