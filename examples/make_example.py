@@ -3,7 +3,7 @@
     python examples/make_example.py            # writes examples/head.{obj,glb,ply}, cartoon.glb
 
 head: a random ICT PCA identity (seed 7) + a mild stylizing warp (``data.identities``), skin
-(face + head/neck + eye sockets) and eyeballs, isotropically remeshed with pymeshlab
+(face + head/neck + eye sockets) and one ball per eye, isotropically remeshed with pymeshlab
 (``data.remesh``) to ~20k faces, vertex-coloured (skin tone; white sclera, brown iris),
 cylindrical UVs.
 cartoon: another identity (seed 11) with cartoon proportions (big eyes, wide jaw, small chin),
@@ -36,6 +36,24 @@ def _part(model, neutral: np.ndarray, groups: tuple[str, ...], target_vertices: 
           ) -> tuple[np.ndarray, np.ndarray]:
     v = var.make_variant(model, var.VariantSpec(groups=groups, neck_cut_y=-9.0))
     return remesh(neutral[v.vertex_ids], v.faces, RemeshSpec("isotropic", target_vertices))
+
+
+def _eyeballs(model, neutral: np.ndarray, target_vertices: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """One opaque ball per eye: ICT's outer (corneal) shell of each eye, remeshed finely enough
+    that the iris and pupil have crisp edges. Colouring both of ICT's nested shells opaque, at
+    a few hundred vertices each, gives a ragged, off-centre iris."""
+    from toporig_cli.core.weld import face_components
+
+    v = var.make_variant(model, var.VariantSpec(groups=("eyeballs",)))
+    p = neutral[v.vertex_ids]
+    lab = face_components(len(p), v.faces)[v.faces[:, 0]]
+    keep = np.zeros(len(v.faces), bool)
+    for side in (p[v.faces[:, 0], 0] < 0, p[v.faces[:, 0], 0] >= 0):
+        size = {c: np.ptp(p[v.faces[lab == c].ravel()], axis=0).sum()
+                for c in np.unique(lab[side])}
+        keep |= lab == max(size, key=size.get)
+    return remesh(p, v.faces[keep], RemeshSpec("isotropic", target_vertices))
 
 
 def _eye_colors(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -77,7 +95,7 @@ def make_head(seed: int, cartoon: bool, with_eyes: bool, target_vertices: int
     skin_v, skin_f = _part(model, neutral, ("skin", "eye_sockets"), target_vertices)
     parts = [(skin_v, skin_f, np.tile(SKIN, (len(skin_v), 1)))]
     if with_eyes:
-        ev, ef = _part(model, neutral, ("eyeballs",), 1200)
+        ev, ef = _eyeballs(model, neutral, 3000)
         parts.append((ev, ef, _eye_colors(ev, ef)))
     verts, faces, cols, off = [], [], [], 0
     for v, f, c in parts:
