@@ -32,6 +32,13 @@ with the gains human lids show (eyeLookUp: upper lid 12.1 deg, gain 0.5; In/Out:
 SURFACE_K = 8
 NEIGHBOURHOOD = 1.6
 """Lid vertices are checked within this many eyeball radii of the centre."""
+TRIANGLE_SAMPLES = np.array([(i, j, 6 - i - j) for i in range(7) for j in range(7 - i)],
+                            float) / 6.0
+"""Barycentric points where a lid triangle is checked against the eye (a grid of 28, corners
+and edges included)."""
+TRIANGLE_PASSES = 3
+CLEARANCE = 0.03
+"""Eyeball radii a pushed lid triangle is kept off the eye's surface."""
 INSIDE_TOLERANCE = 0.02
 """Vertices deeper than this (in radii) inside the eye at neutral are behind it (a socket, an
 occlusion layer) and are not pushed."""
@@ -53,6 +60,41 @@ def _surface(points: np.ndarray, center: np.ndarray):
 def eye_points(eye: Eye, vertices: np.ndarray) -> np.ndarray:
     """(m, 3) everything that turns with the eye: its welded vertices and added parts."""
     return np.concatenate([vertices[eye.vertices]] + [x.positions for x in eye.extras])
+
+
+def eye_triangles(eye: Eye, faces: np.ndarray, num_vertices: int) -> np.ndarray:
+    """(t, 3) the eye's triangles, indexing ``eye_points``: the welded ``faces`` (F, 3) among
+    its vertices, then its added parts'."""
+    local = np.full(num_vertices, -1, np.int64)
+    local[eye.vertices] = np.arange(len(eye.vertices))
+    tris = [local[faces[(local[faces] >= 0).all(1)]]]
+    offset = len(eye.vertices)
+    for x in eye.extras:
+        tris.append(np.asarray(x.triangles, np.int64) + offset)
+        offset += len(x.positions)
+    return np.concatenate(tris)
+
+
+def _ray_surface(points: np.ndarray, tris: np.ndarray, center: np.ndarray):
+    """The eye's outermost surface distance from ``center`` in unit directions, by rays cast
+    inward from outside the eye onto its triangles (exact where ``_surface``'s nearest-direction
+    maximum smears a cornea bulge over the lids beside it); ``_surface`` where a ray misses."""
+    from toporig_cli.landmarks.render import RayTarget
+
+    coarse = _surface(points, center)
+    if len(tris) == 0:
+        return coarse
+    target = RayTarget(points, tris)
+    far = 3.0 * float(np.linalg.norm(points - center, axis=1).max())
+
+    def radius(dirs: np.ndarray) -> np.ndarray:
+        face, _, hit = target.intersect(center + far * dirs, -dirs)
+        out = coarse(dirs)
+        ok = face >= 0
+        out[ok] = np.linalg.norm(hit[ok] - center, axis=1)
+        return out
+
+    return radius
 
 
 def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
@@ -77,9 +119,7 @@ def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     """
     limits = {**DEFAULT_GAZE_MAX_DEG, **(max_deg or {})}
     v = np.asarray(vertices, float)
-    still = [e.vertices for e in eyes] + ([np.asarray(rigid, np.int64)] if rigid is not None
-                                          else [])
-    still_ids = np.unique(np.concatenate(still)) if still else np.zeros(0, np.int64)
+    still_ids = _still(eyes, rigid)
     by_side = {e.suffix: e for e in eyes}
     out = {}
     for name, delta in skin_deltas.items():
@@ -88,20 +128,59 @@ def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
         d[still_ids] = 0.0
         eye = by_side.get(name[-2:])
         if eye is not None:
-            _push_out(d, eye, v, up, forward, limits, name, still_ids)
+            _push_out(d, eye, v, _turn(eye, v, up, forward, limits, name), still_ids)
         out[name] = d.astype(np.float32)
     return out
 
 
-def _clearance(d: np.ndarray, eye: Eye, v: np.ndarray, up: np.ndarray, forward: np.ndarray,
-               limits: dict[str, float], name: str, still_ids: np.ndarray):
+def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
+                        vertices: np.ndarray, faces: np.ndarray,
+                        rigid: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The blinks' (or any still-eyed control's) skin deltas {name ending _L/_R: (V, 3)} with
+    the lid vertices that would end inside that side's (still) eye pushed out to its surface,
+    as ``lid_follow_targets`` does for the turned eye: a blink lengthened for wide eyes
+    (``prior.lids``) must not bring the eyeball through the lid."""
+    v = np.asarray(vertices, float)
+    still_ids = _still(eyes, rigid)
+    by_side = {e.suffix: e for e in eyes}
+    out = {}
+    for name, delta in deltas.items():
+        d = np.array(delta, float)
+        eye = by_side.get(name[-2:])
+        if eye is not None:
+            _push_out(d, eye, v, _turn(eye, v, None, None, {}, name), still_ids, faces)
+        out[name] = d.astype(np.float32)
+    return out
+
+
+def _still(eyes: Sequence[Eye], rigid: np.ndarray | None) -> np.ndarray:
+    still = [e.vertices for e in eyes] + ([np.asarray(rigid, np.int64)] if rigid is not None
+                                          else [])
+    return np.unique(np.concatenate(still)) if still else np.zeros(0, np.int64)
+
+
+def _turn(eye: Eye, v: np.ndarray, up: np.ndarray, forward: np.ndarray,
+          limits: dict[str, float], name: str) -> np.ndarray:
+    """(m, 3) the motion of the eye's points under control ``name`` (zero unless a gaze
+    control)."""
+    if not name.startswith("eyeLook"):
+        return np.zeros((len(eye_points(eye, v)), 3))
+    return gaze_targets(eye_points(eye, v), eye.center, eye.radius, eye.iris_center, up,
+                        forward, limits, side=eye.side)[name]
+
+
+def _clearance(d: np.ndarray, eye: Eye, v: np.ndarray, turn: np.ndarray,
+               still_ids: np.ndarray, tris: np.ndarray | None = None):
     """Candidate lid vertices near the eye (n,), their unit directions after the motion (n, 3),
-    their gaps to the eye's surface at neutral and to the turned eye after it (n,) each, and
-    the turned surface's radius function."""
+    their gaps to the eye's surface at neutral and to the eye moved by ``turn`` (m, 3) after
+    it (n,) each, and the moved surface's radius function; with the eye's triangles ``tris``
+    (``eye_triangles``) the surface is ray-cast (``_ray_surface``)."""
     c, r = eye.center, eye.radius
     pts = eye_points(eye, v)
-    turn = gaze_targets(pts, c, r, eye.iris_center, up, forward, limits, side=eye.side)[name]
-    neutral, turned = _surface(pts, c), _surface(pts + turn, c)
+    if tris is None:
+        neutral, turned = _surface(pts, c), _surface(pts + turn, c)
+    else:
+        neutral, turned = _ray_surface(pts, tris, c), _ray_surface(pts + turn, tris, c)
     cand = np.setdiff1d(np.flatnonzero(np.linalg.norm(v - c, axis=1) < NEIGHBOURHOOD * r),
                         still_ids)
     rel0 = v[cand] - c
@@ -113,27 +192,61 @@ def _clearance(d: np.ndarray, eye: Eye, v: np.ndarray, up: np.ndarray, forward: 
     return cand, w1, gap0, gap1, turned
 
 
-def _push_out(d: np.ndarray, eye: Eye, v: np.ndarray, up: np.ndarray, forward: np.ndarray,
-              limits: dict[str, float], name: str, still_ids: np.ndarray) -> None:
-    """Move, in place, the lid vertices of ``d`` (V, 3) that end inside the turned eye."""
+def _push_out(d: np.ndarray, eye: Eye, v: np.ndarray, turn: np.ndarray,
+              still_ids: np.ndarray, faces: np.ndarray | None = None) -> None:
+    """Move, in place, the lid vertices of ``d`` (V, 3) that end inside the eye moved by
+    ``turn``; with ``faces`` (F, 3), against the eye's ray-cast surface, then the corners of lid
+    triangles whose inside the eye comes through (``_push_triangles``)."""
     if len(eye_points(eye, v)) < 4:
         return
-    cand, w1, gap0, gap1, turned = _clearance(d, eye, v, up, forward, limits, name, still_ids)
+    tris = None if faces is None else eye_triangles(eye, faces, len(v))
+    cand, w1, gap0, gap1, turned = _clearance(d, eye, v, turn, still_ids, tris)
     need = np.minimum(gap0, 0.0)
-    bad = (gap0 >= -INSIDE_TOLERANCE * eye.radius) & (gap1 < need)
+    outside = gap0 >= -INSIDE_TOLERANCE * eye.radius
+    bad = outside & (gap1 < need)
     if bad.any():
         target = eye.center + w1[bad] * (turned(w1[bad]) + need[bad])[:, None]
         d[cand[bad]] = target - v[cand[bad]]
+    if faces is not None:
+        _push_triangles(d, eye, v, cand[outside & (gap0 >= 0)], turned, faces)
+
+
+def _push_triangles(d: np.ndarray, eye: Eye, v: np.ndarray, lid: np.ndarray, turned,
+                    faces: np.ndarray) -> None:
+    """Push out, in place, the corners of triangles of ``lid`` vertices whose sample points
+    (``TRIANGLE_SAMPLES``) end inside the moved eye (radius function ``turned``), by the deepest
+    sample's depth plus ``CLEARANCE`` radii, a few passes."""
+    is_lid = np.zeros(len(v), bool)
+    is_lid[lid] = True
+    tris = faces[is_lid[faces].all(1)]
+    if not len(tris):
+        return
+    c = eye.center
+    for _ in range(TRIANGLE_PASSES):
+        p = np.einsum("sj,tjc->tsc", TRIANGLE_SAMPLES, (v + d)[tris]) - c  # (T, S, 3)
+        dist = np.linalg.norm(p, axis=2)
+        dirs = (p / np.maximum(dist, 1e-12)[..., None]).reshape(-1, 3)
+        depth = (turned(dirs).reshape(dist.shape) - dist).max(1) + CLEARANCE * eye.radius
+        hit = depth > CLEARANCE * eye.radius
+        if not hit.any():
+            return
+        push = np.zeros(len(v))
+        np.maximum.at(push, tris[hit].ravel(), np.repeat(depth[hit], 3))
+        ids = np.flatnonzero(push > 0)
+        rel = v[ids] + d[ids] - c
+        d[ids] += rel / np.maximum(np.linalg.norm(rel, axis=1), 1e-12)[:, None] \
+            * push[ids, None]
 
 
 def lid_penetration(skin_deltas: np.ndarray, eye: Eye, vertices: np.ndarray, up: np.ndarray,
                     forward: np.ndarray, max_deg: dict[str, float] | None, name: str
                     ) -> float:
     """How deep (in eyeball radii) the deepest vertex that was outside the eye at neutral ends
-    inside the eye turned for ``name`` under (V, 3) ``skin_deltas`` (0: none inside)."""
+    inside the eye turned for ``name`` (still for a control other than gaze) under (V, 3)
+    ``skin_deltas`` (0: none inside)."""
     limits = {**DEFAULT_GAZE_MAX_DEG, **(max_deg or {})}
-    _, _, gap0, gap1, _ = _clearance(np.asarray(skin_deltas, float), eye,
-                                     np.asarray(vertices, float), up, forward, limits, name,
-                                     eye.vertices)
+    v = np.asarray(vertices, float)
+    _, _, gap0, gap1, _ = _clearance(np.asarray(skin_deltas, float), eye, v,
+                                     _turn(eye, v, up, forward, limits, name), eye.vertices)
     depth = np.maximum(-gap1[gap0 >= 0], 0.0)
     return float(depth.max() / eye.radius) if depth.size else 0.0

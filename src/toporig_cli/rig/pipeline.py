@@ -19,7 +19,8 @@ Stages (each timed into ``RigResult.timings``):
    while the residual is untrained: the prior is the rig). ``--model paper`` runs the paper's
    network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
-   network's eye motion is suppressed for gaze, App. C); gaze = rigid rotations about each
+   network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
+   eyeball (``rig.lid_follow.blink_clear_of_eyes``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
@@ -165,7 +166,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
     from toporig_cli.rig import gaze as gz
     from toporig_cli.rig import mouth as mo
-    from toporig_cli.rig.lid_follow import lid_follow_targets
+    from toporig_cli.rig.lid_follow import blink_clear_of_eyes, lid_follow_targets
     from toporig_cli.rig.procedural_mouth import build_inner_mouth
 
     opts = options or RigOptions()
@@ -232,6 +233,10 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
 
     with timer("post"):
         learned[:, eye_ids] = 0.0
+        blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
+        for name, d in blink_clear_of_eyes(blinks, eyes, mesh.vertices, mesh.faces,
+                                             oral_ids).items():
+            learned[row[name]] = d
         # lower-jaw rigid motion of every learned control (identity for non-jaw controls)
         try:
             if not jaw_needed:
