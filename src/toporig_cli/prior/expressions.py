@@ -13,7 +13,8 @@ Stages of ``transfer_expressions``:
    whose normal agrees and, around the lip and lid seams, of the same side (upper lip never
    draws from lower lip), ``prior.surface``; a tooth or gum draws from its own jaw.
 4. ``carry``: the template's deltas, barycentric at that point, mapped back to the head's
-   frame.
+   frame; a blink is lengthened where the head's eyes open wider than the template's
+   (``prior.lids``).
 
 Dimension letters: V head vertices, F head faces, K controls, L = 478 landmarks, N template
 vertices, T template triangles.
@@ -29,6 +30,7 @@ from toporig_cli.controls import ICT_NAMES, LEARNED
 from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.errors import LandmarkError
 from toporig_cli.prior.align import align_landmarks
+from toporig_cli.prior.lids import close_lids
 from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
                                      seam_labels)
@@ -63,6 +65,8 @@ class PriorConfig:
             (``prior.register``); None skips it.
         jaw_sides: a head's teeth and gums draw from the template's parts of their own jaw
             (``jaw_sides``).
+        close_lids: lengthen each blink until the lid gap closes as the template's does
+            (``prior.lids.close_lids``).
     """
 
     smoothing: float = 10.0
@@ -74,9 +78,10 @@ class PriorConfig:
     smooth_lids: bool = False
     register: RegisterConfig | None = RegisterConfig()
     jaw_sides: bool = True
+    close_lids: bool = True
 
 
-CLASSICAL = PriorConfig(smoothing=1.0, register=None, jaw_sides=False)
+CLASSICAL = PriorConfig(smoothing=1.0, register=None, jaw_sides=False, close_lids=False)
 """The classical landmark-RBF transfer (eval's ``rbf`` baseline): the TPS warp, lip/lid side-
 and normal-aware closest point."""
 
@@ -154,6 +159,12 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     out = np.einsum("vj,kvjc->kvc", bary.astype(np.float32), expr[:, corners])
     frozen = head_lab > 2 if not config.smooth_lids else np.zeros(len(tv), bool)
     out = smooth_within(out, faces, head_group, head_lab, frozen, config.smooth)
+    if config.close_lids and config.sides:
+        t_lab = seam_labels(tmpl.vertices, tmpl_lm, np.array([0.0, 1.0, 0.0]), MEDIAPIPE_SEAMS,
+                            SEAM_RADIUS, SEAM_DEAD_ZONE)
+        t_lab[tmpl.group > 0] = 0
+        out, _ = close_lids(out, tuple(controls), (tv, head_lab, tlm),
+                            (tmpl.vertices, t_lab, tmpl_lm, tmpl.deltas))
     deltas = to_t.inverse().apply_vectors(out).astype(np.float32)
     height = float(np.ptp(tmpl.vertices[:, 1]))
     agree = np.einsum("vc,vc->v", unit_face_normals(warped, tmpl.faces)[face], normals)
