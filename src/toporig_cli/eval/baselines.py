@@ -46,6 +46,9 @@ class Head:
             or None when none could be found.
         up, forward: (3,) head frame (up axis; direction the face looks).
         name: for messages.
+        rig_inputs: the welded mesh and ``LandmarkSet`` the rig works from, when the head was
+            read from a file (``eval --heads``): ``toporig`` then holds the eyes as ``rig`` does
+            (``rig.lid_follow.hold_eyes``).
     """
 
     vertices: np.ndarray
@@ -54,6 +57,7 @@ class Head:
     up: np.ndarray
     forward: np.ndarray
     name: str = "head"
+    rig_inputs: tuple[Any, Any] | None = None
 
 
 class Method:
@@ -187,15 +191,35 @@ class TopoRigMethod(Method):
         faces = np.asarray(head.faces, np.int64)
         lmk = head.landmarks if self.use_landmarks else None
         if not self.net.corrective:
-            return predict_displacements(self.net, verts, faces, lmk, head.up, head.forward,
-                                         tuple(controls), device=self.device,
-                                         fourier=self.fourier)
-        prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls))
-        if self.net.residual_is_zero():
-            return prior.deltas
-        return correct_prior(self.net, mesh_inputs(verts, faces, lmk, head.up, head.forward),
-                             prior.deltas, prior.confidence, tuple(controls),
-                             device=self.device, fourier=self.fourier)
+            deltas = predict_displacements(self.net, verts, faces, lmk, head.up, head.forward,
+                                           tuple(controls), device=self.device,
+                                           fourier=self.fourier)
+        else:
+            prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls))
+            deltas = prior.deltas
+            if not self.net.residual_is_zero():
+                deltas = correct_prior(self.net,
+                                       mesh_inputs(verts, faces, lmk, head.up, head.forward),
+                                       prior.deltas, prior.confidence, tuple(controls),
+                                       device=self.device, fourier=self.fourier)
+        return _held_eyes(deltas, tuple(controls), head)
+
+
+def _held_eyes(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.ndarray:
+    """``deltas`` with the eyes held as ``rig`` holds them, where the head has rig inputs."""
+    if head.rig_inputs is None:
+        return deltas
+    from toporig_cli.rig.gaze import find_eyes
+    from toporig_cli.rig.lid_follow import hold_eyes
+
+    mesh, lm = head.rig_inputs
+    try:
+        eyes = find_eyes(mesh, lm)
+    except LandmarkError:
+        return deltas
+    out = np.array(deltas, np.float32)
+    hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces)
+    return out
 
 
 def parse_methods(spec: str | None) -> tuple[str, ...]:

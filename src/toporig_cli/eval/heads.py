@@ -94,7 +94,8 @@ def load_head(path: Path, up: np.ndarray | None = None, forward: np.ndarray | No
     welded = weld(asset)
     det = detect_asset_landmarks(asset, welded, up=up, forward=forward)
     lm = det.landmarks
-    head = Head(welded.vertices, welded.faces, lm.points, lm.up, lm.forward, Path(path).name)
+    head = Head(welded.vertices, welded.faces, lm.points, lm.up, lm.forward, Path(path).name,
+                rig_inputs=(welded, lm))
     neutral = LoadedRig(Path(path), welded.vertices, welded.faces, [], np.zeros((0, 0, 3)),
                         det.shading or {}, lm)
     return head, neutral

@@ -133,6 +133,20 @@ def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     return out
 
 
+def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
+              vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None) -> None:
+    """The learned targets (K, V, 3) for ``controls``, in place, as the rig ships them around
+    the eyes: every eye's vertices still (they move only by gaze), and each blinking lid kept
+    off its eyeball (``blink_clear_of_eyes``)."""
+    if not eyes:
+        return
+    learned[:, np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)] = 0.0
+    row = {c: i for i, c in enumerate(controls)}
+    blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
+    for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid).items():
+        learned[row[name]] = d
+
+
 def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
                         vertices: np.ndarray, faces: np.ndarray,
                         rigid: np.ndarray | None = None) -> dict[str, np.ndarray]:

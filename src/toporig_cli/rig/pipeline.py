@@ -20,7 +20,7 @@ Stages (each timed into ``RigResult.timings``):
    network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
    network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
-   eyeball (``rig.lid_follow.blink_clear_of_eyes``); gaze = rigid rotations about each
+   eyeball (``rig.lid_follow.hold_eyes``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
@@ -166,7 +166,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
     from toporig_cli.rig import gaze as gz
     from toporig_cli.rig import mouth as mo
-    from toporig_cli.rig.lid_follow import blink_clear_of_eyes, lid_follow_targets
+    from toporig_cli.rig.lid_follow import hold_eyes, lid_follow_targets
     from toporig_cli.rig.procedural_mouth import build_inner_mouth
 
     opts = options or RigOptions()
@@ -232,11 +232,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     row = {c: i for i, c in enumerate(jaw_needed)}
 
     with timer("post"):
-        learned[:, eye_ids] = 0.0
-        blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
-        for name, d in blink_clear_of_eyes(blinks, eyes, mesh.vertices, mesh.faces,
-                                             oral_ids).items():
-            learned[row[name]] = d
+        hold_eyes(learned, jaw_needed, eyes, mesh.vertices, mesh.faces, oral_ids)
         # lower-jaw rigid motion of every learned control (identity for non-jaw controls)
         try:
             if not jaw_needed:
