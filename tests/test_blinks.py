@@ -42,8 +42,7 @@ def _blink_lengths(path: Path) -> tuple[float, float]:
     on = transfer_expressions(mesh.vertices, mesh.faces, lm.points, names).deltas
     off = transfer_expressions(mesh.vertices, mesh.faces, lm.points, names, None,
                                replace(PriorConfig(), close_lids=False)).deltas
-    size = lambda d: np.linalg.norm(d, axis=2).max(1)  # noqa: E731
-    return tuple((size(on) / size(off)).tolist())
+    return tuple((np.linalg.norm(on, axis=2).max(1) / np.linalg.norm(off, axis=2).max(1)).tolist())
 
 
 def test_wide_cartoon_eyes_get_longer_blinks_and_the_example_head_about_its_own() -> None:

@@ -7,8 +7,9 @@ wider (a cartoon's big eyes, a wide-eyed sculpt) keeps a strip of eye showing at
 eye-aspect pairs), on the lid vertices nearest each landmark (a lid landmark often lies on the
 eyeball, which a blink does not move), before and after the blink, on the head and on the
 template, and lengthens that eye's blink until it leaves (median over the pairs) the gap the
-template's blink leaves. It only ever lengthens a blink (gain >= 1, at most ``MAX_GAIN``), and only where the eye opens
-wider than the template's (``WIDER``), so a head the template fits is untouched.
+template's blink leaves. It only ever lengthens a blink (gain >= 1, at most ``MAX_GAIN``), and
+only where the eye opens wider than the template's (``WIDER``), so a head the template fits is
+untouched.
 
 Dimension letters: K controls, V head vertices, L = 478 landmarks.
 """

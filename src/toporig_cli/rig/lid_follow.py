@@ -140,7 +140,7 @@ def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
     off its eyeball (``blink_clear_of_eyes``)."""
     if not eyes:
         return
-    learned[:, np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)] = 0.0
+    learned[:, _still(eyes, None)] = 0.0
     row = {c: i for i, c in enumerate(controls)}
     blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
     for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid).items():
@@ -170,7 +170,7 @@ def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
 def _still(eyes: Sequence[Eye], rigid: np.ndarray | None) -> np.ndarray:
     still = [e.vertices for e in eyes] + ([np.asarray(rigid, np.int64)] if rigid is not None
                                           else [])
-    return np.unique(np.concatenate(still)) if still else np.zeros(0, np.int64)
+    return np.unique(np.concatenate(still)).astype(np.int64) if still else np.zeros(0, np.int64)
 
 
 def _turn(eye: Eye, v: np.ndarray, up: np.ndarray, forward: np.ndarray,
