@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import pytest
+from safetensors.numpy import save_file
 
 from toporig_cli.core.files import atomic_open, atomic_path, atomic_write_bytes, atomic_write_text
 from toporig_cli.errors import ExportError
@@ -51,10 +53,13 @@ def test_outputs_follow_the_umask(tmp_path, umask, mode):
         atomic_write_bytes(tmp_path / "out.glb", b"x")
         with atomic_path(tmp_path / "lib.npy") as tmp:
             tmp.write_bytes(b"y")
+        with atomic_path(tmp_path / "w.safetensors") as tmp:  # safetensors re-creates it 0600
+            save_file({"w": np.zeros(2, np.float32)}, str(tmp))
     finally:
         os.umask(old)
     assert (tmp_path / "out.glb").stat().st_mode & 0o777 == mode
     assert (tmp_path / "lib.npy").stat().st_mode & 0o777 == mode
+    assert (tmp_path / "w.safetensors").stat().st_mode & 0o777 == mode
 
 
 def test_provisional_outputs_go_when_the_run_fails(tmp_path):

@@ -55,6 +55,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         os.fchmod(fd, new_file_mode())  # mkstemp makes 0600; outputs are for others too
         os.close(fd)
         yield tmp
+        os.chmod(tmp, new_file_mode())  # a library may have re-created it (safetensors: 0600)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, target)
