@@ -27,6 +27,9 @@ def eval_cli(
     weights: Annotated[Path | None, typer.Option(
         help="Network weights (.safetensors + .json sidecar); default: the bundled weights.",
         exists=True, dir_okay=False)] = None,
+    correction: Annotated[Path | None, typer.Option(
+        help="toporig's prior correction (`toporig train --model correction`); default: the "
+             "bundled one.", exists=True, dir_okay=False)] = None,
     split: Annotated[str, typer.Option(help="Data split to score.")] = "test",
     methods: Annotated[str, typer.Option(
         help="Comma-separated methods: toporig, transfer (fit-and-transfer), rbf (landmark-RBF "
@@ -79,8 +82,10 @@ def eval_cli(
         raise InputError("give exactly one of --data DIR, --reference RIGGED.glb or "
                          "--heads HEADS")
     names = parse_methods(methods)
-    built = make_methods(names, weights, ict, device)
-    weights_label = (str(weights) if weights else "bundled") if "toporig" in names else "-"
+    built = make_methods(names, weights, ict, device, correction)
+    weights_label = ((str(weights) if weights else "bundled")
+                     + (f", correction {correction}" if correction else "")
+                     if "toporig" in names else "-")
     if data is not None:
         _eval_data(data, built, split, limit, out, maps, weights_label)
     elif heads:

@@ -23,7 +23,9 @@ def train_cli(
     out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
     model: Annotated[str, typer.Option(
         help="toporig: learn a residual on top of the correspondence prior (the default rig); "
-             "paper: the paper's network, predicting displacements outright.")] = _DEFAULTS.model,
+             "paper: the paper's network, predicting displacements outright; correction: the "
+             "prior's mean error in the template's space (OUT/prior_correction.safetensors).")
+    ] = _DEFAULTS.model,
     stage: Annotated[int, typer.Option(help="1: mesh supervision. 2: from a stage-1 --init, adds "
                                             "eyelid image supervision and refinement streams.",
                                        min=1, max=2)] = 1,
@@ -78,8 +80,11 @@ def train_cli(
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
 
+    if model == "correction":
+        _train_correction(data, out)
+        return
     if model not in ("toporig", "paper"):
-        raise InputError(f"--model must be toporig or paper, got {model!r}")
+        raise InputError(f"--model must be toporig, paper or correction, got {model!r}")
     cfg = TrainConfig(data=data, out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
                       val_meshes=val_meshes,
@@ -98,3 +103,22 @@ def train_cli(
     console.print(f"done: {state['step']} steps in {state['elapsed_s'] / 60:.1f} min; "
                   f"best validation MAE {state['best_val_mae']} mm -> {out / 'best.safetensors'}")
     console.print(json.dumps(state))
+
+
+def _train_correction(data: Path, out: Path) -> None:
+    """--model correction: one pass over the training split (the prior of every sample)."""
+    from toporig_cli.data.dataset import DataDir
+    from toporig_cli.model.correction import FILE
+    from toporig_cli.train.correction import fit_correction
+
+    target = out / FILE
+    if target.exists():
+        raise InputError(f"{target} exists; remove it or pick another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    with progress() as bar:
+        task = bar.add_task("prior correction", total=None, info="")
+        corr = fit_correction(DataDir(data), on_progress=lambda done, total, info: bar.update(
+            task, completed=done, total=total, info=info))
+    corr.save(target)
+    console.print(f"{target}: {corr.meta['samples']} samples, "
+                  f"{corr.meta['identities']} identities, shrink {corr.meta['shrink']:g}")

@@ -154,23 +154,27 @@ class FitTransfer(Method):
 
 
 class TopoRigMethod(Method):
-    """A trained network on one head: the corrective form (the bundled template's prior plus the
-    residual, ``rig.predict.correct_prior``; ``toporig``) or the paper's network alone
+    """A trained model on one head: the corrective form (the bundled template's prior plus its
+    template-space correction, ``model.correction``, and the network's residual,
+    ``rig.predict.correct_prior``; ``toporig``) or the paper's network alone
     (``rig.predict.predict_displacements``; ``toporig-paper``).
 
     Args:
         weights: a ``.safetensors`` file with its ``.json`` sidecar; None: the bundled weights
             of ``model``.
         model: "toporig" or "paper" (which bundled weights; the file's config decides the form).
+        correction: a prior-correction file; None: the bundled one (if any).
     """
 
     name = "toporig"
 
     def __init__(self, weights: Path | None = None, device: str = "cpu",
-                 model: str = "toporig") -> None:
+                 model: str = "toporig", correction: Path | None = None) -> None:
         from toporig_cli.model.checkpoint import load_weights
+        from toporig_cli.model.correction import load_correction
 
         self.net, self.meta = load_weights(weights, device, model)
+        self.correction = load_correction(correction) if self.net.corrective else None
         self.net.eval()
         self.weights = weights
         self.device = device
@@ -183,6 +187,7 @@ class TopoRigMethod(Method):
     def predict(self, head: Head, controls: tuple[str, ...]) -> np.ndarray:
         from toporig_cli.model.inputs import mesh_inputs
         from toporig_cli.prior.expressions import transfer_expressions
+        from toporig_cli.prior.template import bundled_template
         from toporig_cli.rig.predict import correct_prior, predict_displacements
 
         _ict_indices(controls)
@@ -202,6 +207,8 @@ class TopoRigMethod(Method):
                                        mesh_inputs(verts, faces, lmk, head.up, head.forward),
                                        prior.deltas, prior.confidence, tuple(controls),
                                        device=self.device, fourier=self.fourier)
+            if self.correction is not None:
+                deltas = deltas + self.correction.term(prior, bundled_template().faces)
         return _held_eyes(deltas, tuple(controls), head)
 
 
@@ -233,9 +240,11 @@ def parse_methods(spec: str | None) -> tuple[str, ...]:
 
 
 def make_methods(names: tuple[str, ...], weights: Path | None = None,
-                 ict_path: Path | None = None, device: str = "cpu") -> list[Method]:
+                 ict_path: Path | None = None, device: str = "cpu",
+                 correction: Path | None = None) -> list[Method]:
     """Build the named methods; ICT FaceKit is loaded once, only if a baseline needs it.
-    ``weights`` replaces the bundled weights of ``toporig``."""
+    ``weights`` and ``correction`` (``model.correction``) replace the bundled ones of
+    ``toporig``."""
     from toporig_cli.errors import WeightsError
     from toporig_cli.model.checkpoint import bundled_weights
 
@@ -252,7 +261,8 @@ def make_methods(names: tuple[str, ...], weights: Path | None = None,
             if given is None and not bundled_weights(model).is_file():
                 raise WeightsError(f"this install has no bundled {n} weights: pass --weights "
                                    f"FILE or leave {n} out of --methods")
-            out.append(TopoRigMethod(given, device, model))
+            out.append(TopoRigMethod(given, device, model,
+                                     correction if n == "toporig" else None))
         elif n == "prior":
             out.append(PriorMethod())
         elif n == "transfer":

@@ -29,7 +29,7 @@ import numpy as np
 from toporig_cli.controls import ICT_NAMES, LEARNED
 from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.errors import LandmarkError
-from toporig_cli.prior.align import align_landmarks
+from toporig_cli.prior.align import Similarity, align_landmarks
 from toporig_cli.prior.lids import close_lids
 from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
@@ -93,6 +93,8 @@ class Prior:
         controls: ICT names.
         confidence: (V, 4) float32, ``CONFIDENCE_CHANNELS``.
         face: (V,) int64 matched template triangle; bary: (V, 3) float64.
+        to_template: the similarity taking the head into the template's frame (deltas there
+            are ``to_template.apply_vectors(deltas)``).
     """
 
     deltas: np.ndarray
@@ -100,6 +102,7 @@ class Prior:
     confidence: np.ndarray
     face: np.ndarray
     bary: np.ndarray
+    to_template: Similarity | None = None
 
 
 def tps_warp(src: np.ndarray, dst: np.ndarray, points: np.ndarray,
@@ -171,7 +174,7 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     band = near_seams(tv, tlm, MEDIAPIPE_SEAMS, SEAM_RADIUS)
     confidence = np.stack([dist / (0.1 * height), agree, side_of(head_lab), band], 1)
     return Prior(deltas=deltas, controls=tuple(controls), confidence=confidence.astype(np.float32),
-                 face=face, bary=bary)
+                 face=face, bary=bary, to_template=to_t)
 
 
 def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.ndarray,

@@ -15,9 +15,9 @@ Stages (each timed into ``RigResult.timings``):
 4. ``mouth_detect``: the input's own teeth/tongue/mouth bag (``rig.mouth.find_oral_geometry``).
 5. ``prior`` (+ ``features``, ``network``): the 45 expression controls. The default model
    (``--model toporig``) carries the bundled template's expressions onto the welded mesh at
-   full resolution (``prior.expressions``) and adds the corrective network's residual (skipped
-   while the residual is untrained: the prior is the rig). ``--model paper`` runs the paper's
-   network alone, AU-chunked.
+   full resolution (``prior.expressions``), adds the trained template-space correction
+   (``model.correction``) and the corrective network's residual (skipped while the residual is
+   untrained). ``--model paper`` runs the paper's network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
    network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
    eyeball (``rig.lid_follow.hold_eyes``); gaze = rigid rotations about each
@@ -355,20 +355,28 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
 def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
                controls: list[str], opts: RigOptions, timer: _Timer, info: dict
                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The default model: the correspondence prior (stage ``prior``), corrected by the
-    network's residual (stage ``network``; skipped when the residual is untrained). Returns the
-    (K, V, 3) learned deltas and the prior's skin motion of the gaze controls."""
+    """The default model: the correspondence prior (stage ``prior``), plus the bundled
+    template-space correction (``model.correction``) and the network's residual (stage
+    ``network``; skipped when the residual is untrained). Returns the (K, V, 3) learned deltas
+    and the prior's skin motion of the gaze controls."""
+    from toporig_cli.model.correction import load_correction
     from toporig_cli.model.inputs import mesh_inputs
     from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.prior.template import bundled_template
     from toporig_cli.rig.predict import correct_prior, fourier_from_meta
 
     gaze = [g for g in GAZE if opts.gaze and opts.gaze_mode == "follow"]
     with timer("prior"):
         prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points,
                                      tuple(controls) + tuple(gaze))
+        correction = load_correction()
+        term = (correction.term(prior, bundled_template().faces) if correction is not None
+                else np.zeros_like(prior.deltas))
     k = len(controls)
     learned = prior.deltas[:k]
-    info["model"] = "prior" if net.residual_is_zero() else "prior + residual"
+    parts = ["prior"] + (["correction"] if correction is not None else []) \
+        + ([] if net.residual_is_zero() else ["residual"])
+    info["model"] = " + ".join(parts)
     if k and not net.residual_is_zero():
         with timer("features"):
             inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
@@ -376,7 +384,7 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
             learned = correct_prior(net, inputs, learned, prior.confidence, controls,
                                     device=opts.device, chunk=opts.chunk,
                                     fourier=fourier_from_meta(meta or {}))
-    return learned, {g: prior.deltas[k + i] for i, g in enumerate(gaze)}
+    return learned + term[:k], {g: prior.deltas[k + i] for i, g in enumerate(gaze)}
 
 
 def _paper(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,

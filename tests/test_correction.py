@@ -1,0 +1,140 @@
+"""The prior's trained template-space correction (``model.correction``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from synthetic_data import write_synthetic_dataset
+from toporig_cli.controls import LEARNED
+from toporig_cli.errors import InputError, WeightsError
+from toporig_cli.model.correction import CorrectionFit, TemplateCorrection, load_correction
+from toporig_cli.prior.align import Similarity
+from toporig_cli.prior.expressions import Prior
+from toporig_cli.prior.template import bundled_template, bundled_template_path
+
+CONTROLS = ("jawOpen", "eyeBlink_L")
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "head.glb"
+
+
+def _tilted() -> Similarity:
+    c, s = np.cos(0.4), np.sin(0.4)
+    rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return Similarity(2.0, rot, np.array([1.0, -2.0, 0.5]))
+
+
+def _prior_on_vertices(template_faces: np.ndarray, vertex_ids: np.ndarray,
+                       to_template: Similarity, deltas: np.ndarray) -> Prior:
+    """A prior whose head vertices each matched one template vertex exactly."""
+    face = np.array([np.flatnonzero((template_faces == i).any(1))[0] for i in vertex_ids])
+    bary = (template_faces[face] == vertex_ids[:, None]).astype(np.float64)
+    return Prior(deltas=deltas.astype(np.float32), controls=CONTROLS,
+                 confidence=np.zeros((len(vertex_ids), 4), np.float32), face=face, bary=bary,
+                 to_template=to_template)
+
+
+def test_fit_learns_the_repeated_error_and_adds_it_back() -> None:
+    """Two heads in a tilted, scaled frame share one template-space error and differ by noise
+    of opposite sign: the fit recovers the shared part, and ``term`` carries it back into each
+    head's frame."""
+    rng = np.random.default_rng(0)
+    faces = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4]])
+    shared = rng.normal(size=(2, 5, 3))
+    noise = rng.normal(size=(2, 5, 3))
+    ids = np.arange(5)
+    sim = _tilted()
+    fit = CorrectionFit(CONTROLS, 5)
+    priors = []
+    for sign in (1.0, -1.0):
+        prior = _prior_on_vertices(faces, ids, sim, rng.normal(size=(2, 5, 3)))
+        reference = prior.deltas + sim.inverse().apply_vectors(shared + sign * noise)
+        fit.add(prior, faces, reference, np.ones(2, bool))
+        priors.append((prior, reference))
+    corr = fit.finish(shrink=0.0)
+    np.testing.assert_allclose(corr.deltas, shared, atol=1e-5)
+    prior, reference = priors[0]
+    fixed = prior.deltas + corr.term(prior, faces)
+    np.testing.assert_allclose(fixed - reference, -sim.inverse().apply_vectors(noise), atol=1e-4)
+    assert corr.meta["samples"] == 2
+
+
+def test_shrink_pulls_rarely_seen_points_to_zero() -> None:
+    faces = np.array([[0, 1, 2]])
+    ids = np.array([0, 1, 2])
+    fit = CorrectionFit(CONTROLS, 3)
+    prior = _prior_on_vertices(faces, ids, _tilted(), np.zeros((2, 3, 3)))
+    fit.add(prior, faces, np.ones((2, 3, 3)), np.array([True, False]))
+    seen_once = fit.finish(shrink=0.0).deltas
+    shrunk = fit.finish(shrink=99.0).deltas
+    np.testing.assert_allclose(shrunk, seen_once / 100.0, rtol=1e-6)
+    assert not shrunk[1].any()  # an unsupervised control learns nothing
+
+
+def test_bundled_correction_fits_the_bundled_template() -> None:
+    corr = load_correction()
+    assert corr is not None, "no bundled prior correction (toporig train --model correction)"
+    assert corr.controls == LEARNED
+    assert corr.deltas.shape == (len(LEARNED), len(bundled_template().vertices), 3)
+    assert corr.meta["template_vertices"] == len(bundled_template().vertices)
+    assert corr.meta["samples"] >= 100 and np.isfinite(corr.deltas).all()
+    # a correction, not a second prior: small beside the template's own motion
+    assert np.abs(corr.deltas).max() < 0.2 * np.abs(bundled_template().deltas).max()
+
+
+def test_correction_file_roundtrip_and_rejects_other_files(tmp_path: Path) -> None:
+    corr = TemplateCorrection(np.full((2, 4, 3), 0.25, np.float32), CONTROLS, {"samples": 3})
+    corr.save(tmp_path / "c.safetensors")
+    back = load_correction(tmp_path / "c.safetensors")
+    assert back.controls == CONTROLS and back.meta == {"samples": 3}
+    np.testing.assert_array_equal(back.deltas, corr.deltas)
+    with pytest.raises(WeightsError, match="not a TopoRig prior correction"):
+        load_correction(bundled_template_path())
+    with pytest.raises(WeightsError, match="no such"):
+        load_correction(tmp_path / "missing.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 40)
+    with pytest.raises(WeightsError):
+        load_correction(tmp_path / "bad.safetensors")
+
+
+def test_train_correction_cli_writes_a_loadable_correction(tmp_path: Path) -> None:
+    """`toporig train --model correction` on a tiny build: one prior per training sample."""
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    data = write_synthetic_dataset(tmp_path / "data", identities=4)
+    run = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
+                                   "correction"])
+    assert res.exit_code == 0, res.output
+    corr = load_correction(run / "prior_correction.safetensors")
+    assert corr.meta["samples"] == 4  # 2 training identities x 2 streams
+    assert corr.deltas.shape == (len(LEARNED), len(bundled_template().vertices), 3)
+    assert np.abs(corr.deltas).max() > 0
+    again = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
+                                     "correction"])
+    assert isinstance(again.exception, InputError) and "exists" in str(again.exception)
+
+
+def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
+    """What `rig` and `eval` run by default on a real head: the prior at full resolution, plus
+    the bundled correction at every vertex's matched template point."""
+    from toporig_cli.core.weld import weld
+    from toporig_cli.eval.baselines import Head, TopoRigMethod
+    from toporig_cli.io import load_asset
+    from toporig_cli.landmarks.pipeline import detect_asset_landmarks
+    from toporig_cli.prior.expressions import transfer_expressions
+
+    asset = load_asset(EXAMPLE)
+    mesh = weld(asset)
+    lm = detect_asset_landmarks(asset, mesh).landmarks
+    head = Head(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
+    got = TopoRigMethod().predict(head, CONTROLS)
+    prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
+    term = load_correction().term(prior, bundled_template().faces)
+    np.testing.assert_allclose(got, prior.deltas + term, atol=1e-6)
+    moved = np.linalg.norm(term, axis=2).max(1)
+    shape = np.linalg.norm(prior.deltas, axis=2).max(1)
+    assert (moved > 0.02 * shape).all() and (moved < 0.4 * shape).all()  # not a new shape
