@@ -186,8 +186,8 @@ class TopoRigMethod(Method):
 
     def predict(self, head: Head, controls: tuple[str, ...]) -> np.ndarray:
         from toporig_cli.model.inputs import mesh_inputs
+        from toporig_cli.model.correction import corrected_deltas
         from toporig_cli.prior.expressions import transfer_expressions
-        from toporig_cli.prior.template import bundled_template
         from toporig_cli.rig.predict import correct_prior, predict_displacements
 
         _ict_indices(controls)
@@ -201,14 +201,13 @@ class TopoRigMethod(Method):
                                            fourier=self.fourier)
         else:
             prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls))
-            deltas = prior.deltas
+            deltas = (corrected_deltas(prior, self.correction) if self.correction is not None
+                      else prior.deltas)
             if not self.net.residual_is_zero():
                 deltas = correct_prior(self.net,
                                        mesh_inputs(verts, faces, lmk, head.up, head.forward),
-                                       prior.deltas, prior.confidence, tuple(controls),
+                                       deltas, prior.confidence, tuple(controls),
                                        device=self.device, fourier=self.fourier)
-            if self.correction is not None:
-                deltas = deltas + self.correction.term(prior, bundled_template().faces)
         return _held_eyes(deltas, tuple(controls), head)
 
 

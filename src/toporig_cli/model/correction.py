@@ -108,6 +108,18 @@ def _read(path: Path) -> TemplateCorrection:
     return TemplateCorrection(deltas, controls, meta)
 
 
+def corrected_deltas(prior: Prior, correction: TemplateCorrection | None = None) -> np.ndarray:
+    """(K, V, 3) float32: the prior's deltas plus ``correction`` (default: the bundled one; the
+    prior's own deltas when none is bundled). This is the corrective network's step 0, what its
+    residual is added to."""
+    from toporig_cli.prior.template import bundled_template
+
+    corr = correction if correction is not None else load_correction()
+    if corr is None:
+        return np.asarray(prior.deltas, np.float32)
+    return (prior.deltas + corr.term(prior, bundled_template().faces)).astype(np.float32)
+
+
 class CorrectionFit:
     """Accumulates the prior's error over training heads onto the template's vertices."""
 

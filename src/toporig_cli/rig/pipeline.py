@@ -359,22 +359,18 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
     template-space correction (``model.correction``) and the network's residual (stage
     ``network``; skipped when the residual is untrained). Returns the (K, V, 3) learned deltas
     and the prior's skin motion of the gaze controls."""
-    from toporig_cli.model.correction import load_correction
+    from toporig_cli.model.correction import corrected_deltas, load_correction
     from toporig_cli.model.inputs import mesh_inputs
     from toporig_cli.prior.expressions import transfer_expressions
-    from toporig_cli.prior.template import bundled_template
     from toporig_cli.rig.predict import correct_prior, fourier_from_meta
 
     gaze = [g for g in GAZE if opts.gaze and opts.gaze_mode == "follow"]
     with timer("prior"):
         prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points,
                                      tuple(controls) + tuple(gaze))
-        correction = load_correction()
-        term = (correction.term(prior, bundled_template().faces) if correction is not None
-                else np.zeros_like(prior.deltas))
-    k = len(controls)
-    learned = prior.deltas[:k]
-    parts = ["prior"] + (["correction"] if correction is not None else []) \
+        k = len(controls)
+        learned = corrected_deltas(prior)[:k]
+    parts = ["prior"] + (["correction"] if load_correction() is not None else []) \
         + ([] if net.residual_is_zero() else ["residual"])
     info["model"] = " + ".join(parts)
     if k and not net.residual_is_zero():
@@ -384,7 +380,7 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
             learned = correct_prior(net, inputs, learned, prior.confidence, controls,
                                     device=opts.device, chunk=opts.chunk,
                                     fourier=fourier_from_meta(meta or {}))
-    return learned + term[:k], {g: prior.deltas[k + i] for i, g in enumerate(gaze)}
+    return learned, {g: prior.deltas[k + i] for i, g in enumerate(gaze)}
 
 
 def _paper(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,

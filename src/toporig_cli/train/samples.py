@@ -29,7 +29,8 @@ class TrainingMesh:
         stream: "ict" or "transfer"; identity: identity id; mm: mm per normalized unit.
         prior: (K, V, 3 + C) float16 corrective-network prior channels of every target row
         (``model.inputs.prior_channels``: the correspondence prior from the sample's own
-        detected landmarks, as ``toporig rig`` computes it), or None for the paper's network.
+        detected landmarks plus the bundled correction, ``model.correction.corrected_deltas``,
+        as ``toporig rig`` computes it), or None for the paper's network.
     """
 
     inputs: MeshInputs
@@ -106,9 +107,10 @@ def training_mesh(sample: Sample, control_names: tuple[str, ...],
 
 def _prior_channels(sample: Sample, inputs: MeshInputs, faces: np.ndarray,
                     control_names: tuple[str, ...]) -> np.ndarray:
+    from toporig_cli.model.correction import corrected_deltas
     from toporig_cli.model.inputs import prior_channels
     from toporig_cli.prior.expressions import transfer_expressions
 
     p = transfer_expressions(sample.vertices.astype(np.float64), faces,
                              sample.landmarks.astype(np.float64), tuple(control_names))
-    return prior_channels(inputs, p.deltas, p.confidence).numpy().astype(np.float16)
+    return prior_channels(inputs, corrected_deltas(p), p.confidence).numpy().astype(np.float16)
