@@ -61,9 +61,15 @@ def train_cli(
 ) -> None:
     """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
 
-    The default --model toporig learns a correction of the correspondence prior (computed per
-    sample from its own detected landmarks, as `toporig rig` does): step 0 is the prior itself,
-    and a checkpoint is kept only if it beats the prior on validation on every stream.
+    The default --model toporig learns a residual on top of the correspondence prior (computed
+    per sample from its own detected landmarks, plus the bundled template-space correction, as
+    `toporig rig` does): step 0 is that prior, and a checkpoint is kept only if it beats the
+    prior on validation on every stream.
+
+    --model correction fits that template-space correction instead: the prior's mean error per
+    template vertex over the training split, one pass, written to
+    OUT/prior_correction.safetensors (ship it as weights/prior_correction.safetensors; measure
+    it first with `toporig eval --correction FILE`).
 
     Writes OUT/best.safetensors (+ .json: config, controls, validation MAE/Q95 in mm beside zero
     displacement), OUT/last.safetensors, OUT/log.jsonl and OUT/curves.png. Checkpoints every few
@@ -76,6 +82,8 @@ def train_cli(
     Example: toporig train --data data/ --out runs/r1 --epochs 20
 
     Then: toporig train --data data/ --out runs/r2 --stage 2 --init runs/r1/best.safetensors --epochs 10
+
+    Example: toporig train --data data/ --out runs/c1 --model correction
     """
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
