@@ -32,8 +32,10 @@ def eval_cli(
              "bundled one.", exists=True, dir_okay=False)] = None,
     split: Annotated[str, typer.Option(help="Data split to score.")] = "test",
     methods: Annotated[str, typer.Option(
-        help="Comma-separated methods: toporig, transfer (fit-and-transfer), rbf (landmark-RBF "
-             "transfer), zero. zero is always added.")] = "toporig,transfer,rbf,zero",
+        help="Comma-separated methods: toporig (the shipped model), toporig-paper (the paper's "
+             "network), prior (toporig's step 0: the prior without its correction), transfer "
+             "(fit-and-transfer), rbf (landmark-RBF transfer), zero. zero is always added.")
+    ] = "toporig,transfer,rbf,zero",
     out: Annotated[Path, typer.Option(help="Folder for results.json/.md, per_control.csv and "
                                            "maps/*.png (--reference: reference.json/.md, "
                                            "--heads: heads.json/.md).",
