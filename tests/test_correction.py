@@ -116,6 +116,12 @@ def test_train_correction_cli_writes_a_loadable_correction(tmp_path: Path) -> No
     again = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
                                      "correction"])
     assert isinstance(again.exception, InputError) and "exists" in str(again.exception)
+    from toporig_cli.data.dataset import DataDir
+    from toporig_cli.train.correction import fit_correction
+
+    parallel = fit_correction(DataDir(data), jobs=2)  # worker processes, sums merged
+    assert parallel.meta["samples"] == 4
+    np.testing.assert_allclose(parallel.deltas, corr.deltas, atol=2e-3 * np.abs(corr.deltas).max())
 
 
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:

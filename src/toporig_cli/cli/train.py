@@ -58,6 +58,7 @@ def train_cli(
              "(e.g. edited images); default: rendered into OUT/image_pairs.")] = None,
     image_meshes: Annotated[int, typer.Option(help="Stage 2: training meshes to render image "
                                                     "pairs for (0: all).", min=0)] = _DEFAULTS.image_meshes,
+    jobs: Annotated[int, typer.Option(help="--model correction: worker processes.", min=1)] = 1,
 ) -> None:
     """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
 
@@ -89,7 +90,7 @@ def train_cli(
     from toporig_cli.train.report import plot_curves
 
     if model == "correction":
-        _train_correction(data, out)
+        _train_correction(data, out, jobs)
         return
     if model not in ("toporig", "paper"):
         raise InputError(f"--model must be toporig, paper or correction, got {model!r}")
@@ -113,7 +114,7 @@ def train_cli(
     console.print(json.dumps(state))
 
 
-def _train_correction(data: Path, out: Path) -> None:
+def _train_correction(data: Path, out: Path, jobs: int) -> None:
     """--model correction: one pass over the training split (the prior of every sample)."""
     from toporig_cli.data.dataset import DataDir
     from toporig_cli.model.correction import FILE
@@ -125,8 +126,9 @@ def _train_correction(data: Path, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with progress() as bar:
         task = bar.add_task("prior correction", total=None, info="")
-        corr = fit_correction(DataDir(data), on_progress=lambda done, total, info: bar.update(
-            task, completed=done, total=total, info=info))
+        corr = fit_correction(DataDir(data), jobs=jobs,
+                              on_progress=lambda done, total, info: bar.update(
+                                  task, completed=done, total=total, info=info))
     corr.save(target)
     console.print(f"{target}: {corr.meta['samples']} samples, "
                   f"{corr.meta['identities']} identities, shrink {corr.meta['shrink']:g}")

@@ -147,6 +147,12 @@ class CorrectionFit:
             self.den[k] += den
         self.samples += 1
 
+    def merge(self, other: CorrectionFit) -> None:
+        """Add another fit's sums (a worker's share of the samples)."""
+        self.num += other.num
+        self.den += other.den
+        self.samples += other.samples
+
     def finish(self, shrink: float = SHRINK, meta: dict | None = None) -> TemplateCorrection:
         """The shrunk mean error (``SHRINK``)."""
         weight = self.den[..., None] + shrink
