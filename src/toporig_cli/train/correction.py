@@ -7,6 +7,7 @@ the bundled template), so the correction learns the errors that happen at infere
 
 from __future__ import annotations
 
+import multiprocessing as mp
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -41,7 +42,8 @@ def fit_correction(data: DataDir, split: str = "train", limit: int | None = None
                 on_progress(done, len(records), record["id"])
     else:
         chunks = [records[i:i + CHUNK] for i in range(0, len(records), CHUNK)]
-        with ProcessPoolExecutor(jobs) as pool:
+        # spawn, not fork: a forked child of a process with torch or MediaPipe threads can hang
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
             tasks = {pool.submit(_fit_chunk, data.root, chunk): chunk for chunk in chunks}
             for task in as_completed(tasks):
                 fit.merge(task.result())
