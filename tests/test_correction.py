@@ -144,3 +144,13 @@ def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     moved = np.linalg.norm(term, axis=2).max(1)
     shape = np.linalg.norm(prior.deltas, axis=2).max(1)
     assert (moved > 0.02 * shape).all() and (moved < 0.4 * shape).all()  # not a new shape
+
+
+def test_a_correction_for_another_template_is_refused_in_one_line() -> None:
+    from toporig_cli.model.correction import corrected_deltas
+
+    faces = np.array([[0, 1, 2]])
+    prior = _prior_on_vertices(faces, np.array([0, 1, 2]), _tilted(), np.zeros((2, 3, 3)))
+    other = TemplateCorrection(np.zeros((2, 3, 3), np.float32), CONTROLS, {})
+    with pytest.raises(WeightsError, match="refit it"):
+        corrected_deltas(prior, other)

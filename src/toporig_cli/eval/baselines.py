@@ -201,8 +201,7 @@ class TopoRigMethod(Method):
                                            fourier=self.fourier)
         else:
             prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls))
-            deltas = (corrected_deltas(prior, self.correction) if self.correction is not None
-                      else prior.deltas)
+            deltas = corrected_deltas(prior, self.correction)
             if not self.net.residual_is_zero():
                 deltas = correct_prior(self.net,
                                        mesh_inputs(verts, faces, lmk, head.up, head.forward),

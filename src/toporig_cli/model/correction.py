@@ -112,12 +112,18 @@ def corrected_deltas(prior: Prior, correction: TemplateCorrection | None = None)
     """(K, V, 3) float32: the prior's deltas plus ``correction`` (default: the bundled one; the
     prior's own deltas when none is bundled). This is the corrective network's step 0, what its
     residual is added to."""
+    from toporig_cli.errors import WeightsError
     from toporig_cli.prior.template import bundled_template
 
     corr = correction if correction is not None else load_correction()
     if corr is None:
         return np.asarray(prior.deltas, np.float32)
-    return (prior.deltas + corr.term(prior, bundled_template().faces)).astype(np.float32)
+    tmpl = bundled_template()
+    if corr.deltas.shape[1] != len(tmpl.vertices):
+        raise WeightsError(f"the prior correction has {corr.deltas.shape[1]} template vertices, "
+                           f"the template {len(tmpl.vertices)}: refit it with `toporig train "
+                           "--model correction`")
+    return (prior.deltas + corr.term(prior, tmpl.faces)).astype(np.float32)
 
 
 class CorrectionFit:
