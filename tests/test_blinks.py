@@ -73,3 +73,46 @@ def test_lengthened_blinks_keep_the_lids_off_the_eyeballs() -> None:
         name = "eyeBlink" + eye.suffix
         d = res.deltas[res.names.index(name)]
         assert lid_penetration(d, eye, mesh.vertices, lm.up, lm.forward, None, name) < 1e-6
+
+
+
+def test_closed_lids_cover_the_cornea() -> None:
+    """The cartoon's bulging corneas: at full weight the shut lid hides the iris in a front view
+    of each eye but for a slit at the outer corner where the lids do not meet (measured: 272
+    of the right iris's 9,200 neutral pixels and 27 of the left's 7,977; before the lid was
+    wrapped over the eye, a lens-shaped hole through the right lid showed 1,270)."""
+    pytest.importorskip("mediapipe")
+    from toporig_cli.landmarks.render import RayTarget, frame_mesh
+    from toporig_cli.rig.cavity import EYE_LOOPS
+    from toporig_cli.rig.eyeball import IRIS_ANGLE_DEG
+    from toporig_cli.rig.gaze import find_eyes
+    from toporig_cli.rig.pipeline import RigOptions, rig_asset
+
+    res = rig_asset(load_asset(EXAMPLES / "cartoon.glb"), None,
+                    RigOptions(controls=("eyeBlink_L", "eyeBlink_R")))
+    mesh, lm = res.welded, res.landmarks
+    v, f = mesh.vertices, mesh.faces
+    counts = {}
+    for eye in find_eyes(mesh, lm):
+        loop = lm.points[list(EYE_LOOPS[0 if eye.suffix == "_R" else 1])]
+        cam = frame_mesh(v, lm.up, lm.forward, 0.0, width=256, height=256, margin=1.6,
+                         focus=loop[np.isfinite(loop).all(1)])
+        px = np.stack(np.meshgrid(np.arange(256) + 0.5, np.arange(256) + 0.5), -1)
+        origins, dirs = cam.pixel_rays(px.reshape(-1, 2))
+        axis = eye.iris_center - eye.center
+        axis /= np.linalg.norm(axis)
+        is_eye = np.zeros(len(v), bool)
+        is_eye[eye.vertices] = True
+
+        def iris_pixels(w: float) -> int:
+            moved = v + w * res.deltas[res.names.index("eyeBlink" + eye.suffix)]
+            face, _, hit = RayTarget(moved, f).intersect(origins, dirs)
+            on_eye = face >= 0
+            on_eye[on_eye] = is_eye[f[face[on_eye]]].all(1)
+            rel = hit[on_eye] - eye.center
+            cos = rel @ axis / np.linalg.norm(rel, axis=1)
+            return int((cos > np.cos(np.radians(IRIS_ANGLE_DEG))).sum())
+
+        counts[eye.side] = (iris_pixels(0.0), iris_pixels(1.0))
+    print("iris pixels (neutral, shut)", counts)
+    assert all(neutral > 1000 and shut < 0.05 * neutral for neutral, shut in counts.values())

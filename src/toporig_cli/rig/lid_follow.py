@@ -5,6 +5,10 @@ angle. The eyeball turns by ``--gaze-max-deg`` at weight 1 (``rig.gaze``), so th
 scaled linearly by applied angle / ``ICT_EYELOOK_DEG``; the eyeball's own vertices get no skin
 motion (they turn rigidly); and no lid vertex that was outside the eye at neutral ends inside
 the turned eye at full weight: offenders are pushed out radially to the eye's surface.
+A shut blink wraps its lid over the still eye instead (``blink_clear_of_eyes``): every lid
+vertex, and the margin tucked against the eyeball at neutral where no lid skin covers it when
+shut, ends outside the eye's ray-cast surface, the push spread smoothly over the lid, so no
+cornea bulge shows through a hole in it.
 
 The eye's surface in a direction w from its centre is the largest distance among the eye's
 points (its welded layers and added parts) whose directions are nearest w (``SURFACE_K``), so
@@ -41,7 +45,13 @@ CLEARANCE = 0.03
 """Eyeball radii a pushed lid triangle is kept off the eye's surface."""
 INSIDE_TOLERANCE = 0.02
 """Vertices deeper than this (in radii) inside the eye at neutral are behind it (a socket, an
-occlusion layer) and are not pushed."""
+occlusion layer) and are not pushed out of a turned eye."""
+TUCKED = 0.1
+"""A blinking lid's vertices as deep as this (in radii) inside the eye at neutral are its margin
+tucked against the eyeball: wrapped over the eye when the shut lid leaves them uncovered
+(``_exposed``), left behind the lid skin otherwise (a lining); deeper ones are behind the eye."""
+WRAP_PASSES = 4
+"""Passes spreading a blink's push over the lid (``_shrink_wrap``); each reaches one ring."""
 
 
 def _surface(points: np.ndarray, center: np.ndarray):
@@ -151,9 +161,9 @@ def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
                         vertices: np.ndarray, faces: np.ndarray,
                         rigid: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The blinks' (or any still-eyed control's) skin deltas {name ending _L/_R: (V, 3)} with
-    the lid vertices that would end inside that side's (still) eye pushed out to its surface,
-    as ``lid_follow_targets`` does for the turned eye: a blink lengthened for wide eyes
-    (``prior.lids``) must not bring the eyeball through the lid."""
+    the lid wrapped over that side's (still) eye (``_shrink_wrap``, then ``_push_triangles``):
+    a blink lengthened for wide eyes (``prior.lids``) must not bring the eyeball, or a cornea
+    bulge, through the lid."""
     v = np.asarray(vertices, float)
     still_ids = _still(eyes, rigid)
     by_side = {e.suffix: e for e in eyes}
@@ -215,14 +225,69 @@ def _push_out(d: np.ndarray, eye: Eye, v: np.ndarray, turn: np.ndarray,
         return
     tris = None if faces is None else eye_triangles(eye, faces, len(v))
     cand, w1, gap0, gap1, turned = _clearance(d, eye, v, turn, still_ids, tris)
+    if faces is not None:
+        r = eye.radius
+        tucked = (gap0 < -INSIDE_TOLERANCE * r) & (gap0 >= -TUCKED * r)
+        tucked[tucked] = _exposed(v + d, faces, cand[tucked], w1[tucked], r)
+        lid = cand[(gap0 >= -INSIDE_TOLERANCE * r) | tucked]
+        _shrink_wrap(d, eye, v, lid, turned, faces)
+        _push_triangles(d, eye, v, lid, turned, faces)
+        return
     need = np.minimum(gap0, 0.0)
-    outside = gap0 >= -INSIDE_TOLERANCE * eye.radius
-    bad = outside & (gap1 < need)
+    bad = (gap0 >= -INSIDE_TOLERANCE * eye.radius) & (gap1 < need)
     if bad.any():
         target = eye.center + w1[bad] * (turned(w1[bad]) + need[bad])[:, None]
         d[cand[bad]] = target - v[cand[bad]]
-    if faces is not None:
-        _push_triangles(d, eye, v, cand[outside & (gap0 >= 0)], turned, faces)
+
+
+def _exposed(moved: np.ndarray, faces: np.ndarray, ids: np.ndarray, dirs: np.ndarray,
+             radius: float) -> np.ndarray:
+    """(n,) bool: which of the vertices ``ids`` of the ``moved`` (V, 3) skin have no skin over
+    them along their unit directions from the eye's centre ``dirs`` (n, 3) within one eyeball
+    radius: a lid margin that slid over the eye uncovered, not a lining behind the lid."""
+    from toporig_cli.landmarks.render import RayTarget
+
+    if not len(ids):
+        return np.zeros(0, bool)
+    start = moved[ids] + 0.02 * radius * dirs
+    face, _, hit = RayTarget(moved, faces).intersect(start, dirs)
+    covered = face >= 0
+    covered[covered] = np.linalg.norm(hit[covered] - start[covered], axis=1) < radius
+    return ~covered
+
+
+def _shrink_wrap(d: np.ndarray, eye: Eye, v: np.ndarray, lid: np.ndarray, turned,
+                 faces: np.ndarray) -> None:
+    """Push the ``lid`` vertices of ``d`` (V, 3) out radially, in place, until each ends
+    ``CLEARANCE`` radii outside the moved eye (radius function ``turned``). The push is spread
+    over the lid (``WRAP_PASSES`` of max(needed, one-ring mean), the other vertices held at
+    zero), so a lid closing over a cornea bulge forms one smooth cap, not a ridge of spikes."""
+    from scipy.sparse import coo_matrix
+
+    if not len(lid):
+        return
+    c, r = eye.center, eye.radius
+    rel = v[lid] + d[lid] - c
+    dist = np.linalg.norm(rel, axis=1)
+    w = rel / np.maximum(dist, 1e-12)[:, None]
+    need = np.maximum(turned(w) + CLEARANCE * r - dist, 0.0)
+    if not need.any():
+        return
+    local = np.full(len(v), -1, np.int64)
+    local[lid] = np.arange(len(lid))
+    a, b = faces[:, [0, 1, 2]].ravel(), faces[:, [1, 2, 0]].ravel()
+    rows, cols = np.r_[a, b], np.r_[b, a]
+    keep = local[rows] >= 0
+    rows, cols = rows[keep], cols[keep]
+    deg = np.bincount(local[rows], minlength=len(lid)).astype(float)
+    inner = local[cols] >= 0
+    mean = coo_matrix((1.0 / np.maximum(deg[local[rows[inner]]], 1.0),
+                       (local[rows[inner]], local[cols[inner]])),
+                      shape=(len(lid), len(lid))).tocsr()
+    push = need.copy()
+    for _ in range(WRAP_PASSES):
+        push = np.maximum(need, mean @ push)
+    d[lid] += w * push[:, None]
 
 
 def _push_triangles(d: np.ndarray, eye: Eye, v: np.ndarray, lid: np.ndarray, turned,
