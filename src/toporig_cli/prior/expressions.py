@@ -12,9 +12,9 @@ Stages of ``transfer_expressions``:
    triangles of the same part (skin, eyeballs, teeth, gums/tongue; per connected component),
    whose normal agrees and, around the lip and lid seams, of the same side (upper lip never
    draws from lower lip), ``prior.surface``; a tooth or gum draws from its own jaw.
-4. ``carry``: the template's deltas, barycentric at that point, mapped back to the head's
-   frame; a blink is lengthened where the head's eyes open wider than the template's
-   (``prior.lids``).
+4. ``carry``: the template's deltas, barycentric at that point, averaged around the faces a
+   target folds or tears (``prior.smoothing``), mapped back to the head's frame; a blink is
+   lengthened where the head's eyes open wider than the template's (``prior.lids``).
 
 Dimension letters: V head vertices, F head faces, K controls, L = 478 landmarks, N template
 vertices, T template triangles.
@@ -34,6 +34,7 @@ from toporig_cli.prior.lids import close_lids
 from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
                                      seam_labels)
+from toporig_cli.prior.smoothing import smooth_folds, smooth_within
 from toporig_cli.prior.surface import closest_on_surface, unit_face_normals
 from toporig_cli.prior.template import GROUPS, Template, bundled_template, control_index
 from toporig_cli.prior.transfer import component_groups, mesh_components
@@ -57,9 +58,12 @@ class PriorConfig:
         candidates: template triangles tried per head vertex.
         normal_min: cos of the largest normal disagreement allowed (~70 deg).
         sides: keep lip and lid sides apart (``prior.seams``).
-        smooth: one-ring averaging passes over the carried deltas, along edges whose ends
-            share part and side (closest points jump between template triangles; the
-            averaging never crosses a lip or lid seam).
+        smooth: one-ring averaging passes over all the carried deltas, along edges whose ends
+            share part and side (``prior.smoothing``; 0: the classical baseline's 2 blur
+            motion that is sharp and right, most on coarse heads).
+        fold_passes, fold_rings, fold_stretch: one-ring averaging passes, per control, only
+            within ``fold_rings`` of the faces it folds or stretches past ``fold_stretch`` x
+            (``smooth_folds``: closest points jumping between template triangles).
         smooth_lids: average inside the lid bands too.
         register: the non-rigid refinement of the warped template onto the head's surface
             (``prior.register``); None skips it.
@@ -74,14 +78,18 @@ class PriorConfig:
     candidates: int = 16
     normal_min: float = 0.35
     sides: bool = True
-    smooth: int = 2
+    smooth: int = 0
+    fold_passes: int = 2
+    fold_rings: int = 1
+    fold_stretch: float = 2.0
     smooth_lids: bool = False
     register: RegisterConfig | None = RegisterConfig()
     jaw_sides: bool = True
     close_lids: bool = True
 
 
-CLASSICAL = PriorConfig(smoothing=1.0, register=None, jaw_sides=False, close_lids=False)
+CLASSICAL = PriorConfig(smoothing=1.0, register=None, jaw_sides=False, close_lids=False,
+                        smooth=2, fold_passes=0)
 """The classical landmark-RBF transfer (eval's ``rbf`` baseline): the TPS warp, lip/lid side-
 and normal-aware closest point."""
 
@@ -162,6 +170,8 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     out = np.einsum("vj,kvjc->kvc", bary.astype(np.float32), expr[:, corners])
     frozen = head_lab > 2 if not config.smooth_lids else np.zeros(len(tv), bool)
     out = smooth_within(out, faces, head_group, head_lab, frozen, config.smooth)
+    out = smooth_folds(out, tv, faces, head_group, head_lab, frozen, config.fold_passes,
+                       config.fold_rings, config.fold_stretch)
     if config.close_lids and config.sides:
         t_lab = seam_labels(tmpl.vertices, tmpl_lm, np.array([0.0, 1.0, 0.0]), MEDIAPIPE_SEAMS,
                             SEAM_RADIUS, SEAM_DEAD_ZONE)
@@ -253,28 +263,3 @@ def jaw_sides(warped: np.ndarray, tmpl: Template, tv: np.ndarray, comps: np.ndar
         jaw[hsel] = side[inv]
     return jaw, t_jaw
 
-
-def smooth_within(deltas: np.ndarray, faces: np.ndarray, group: np.ndarray, label: np.ndarray,
-                  frozen: np.ndarray, passes: int) -> np.ndarray:
-    """``passes`` rounds of d <- (d + mean of one-ring neighbours) / 2 on (K, V, 3) deltas,
-    over edges within one part that do not join the two sides of a seam (both ends labelled,
-    differently: upper and lower lip never average); ``frozen`` (V,) vertices keep theirs."""
-    if passes <= 0 or len(faces) == 0:
-        return deltas
-    import scipy.sparse as sp
-
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    la, lb = label[e[:, 0]], label[e[:, 1]]
-    keep = (group[e[:, 0]] == group[e[:, 1]]) & ~((la > 0) & (lb > 0) & (la != lb))
-    e = e[keep & ~frozen[e[:, 0]] & ~frozen[e[:, 1]]]
-    v = deltas.shape[1]
-    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                        shape=(v, v)).tocsr()
-    adj.data[:] = 1.0
-    deg = np.asarray(adj.sum(1)).ravel()
-    mean = sp.diags(np.where(deg > 0, 0.5 / np.maximum(deg, 1), 0.0)) @ adj \
-        + sp.diags(np.where(deg > 0, 0.5, 1.0))
-    flat = np.moveaxis(deltas, 1, 0).reshape(v, -1)
-    for _ in range(passes):
-        flat = mean @ flat
-    return np.moveaxis(flat.reshape(v, *deltas.shape[:1], 3), 0, 1).astype(np.float32)

@@ -1,0 +1,97 @@
+"""Averaging the carried deltas over the head's edges without crossing a part or a seam.
+
+Closest points jump between template triangles, so neighbouring head vertices can draw motion
+from template points that are not neighbours: the carried target then folds or tears there.
+One-ring averaging repairs that, but everywhere it also blurs motion that is sharp and right,
+the more so the coarser the head (two passes span about four edges, a centimetre on a 4k-vertex
+head). ``smooth_folds`` averages only around the faces a target folds or tears;
+``smooth_within`` averages everywhere (the classical ``rbf`` baseline).
+
+Both average over edges within one part that do not join the two sides of a seam (both ends
+labelled, differently: upper and lower lip never average).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def _side_mean(faces: np.ndarray, group: np.ndarray, label: np.ndarray, num_vertices: int,
+               frozen: np.ndarray | None = None) -> sp.csr_matrix:
+    """(V, V) d <- (d + mean of one-ring neighbours) / 2 over the allowed edges (and none
+    touching a ``frozen`` vertex)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    la, lb = label[e[:, 0]], label[e[:, 1]]
+    keep = (group[e[:, 0]] == group[e[:, 1]]) & ~((la > 0) & (lb > 0) & (la != lb))
+    if frozen is not None:
+        keep &= ~frozen[e[:, 0]] & ~frozen[e[:, 1]]
+    e = e[keep]
+    v = num_vertices
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                        shape=(v, v)).tocsr()
+    adj.data[:] = 1.0
+    deg = np.asarray(adj.sum(1)).ravel()
+    return (sp.diags(np.where(deg > 0, 0.5 / np.maximum(deg, 1), 0.0)) @ adj
+            + sp.diags(np.where(deg > 0, 0.5, 1.0))).tocsr()
+
+
+def smooth_within(deltas: np.ndarray, faces: np.ndarray, group: np.ndarray, label: np.ndarray,
+                  frozen: np.ndarray, passes: int) -> np.ndarray:
+    """``passes`` rounds of one-ring averaging of every vertex of (K, V, 3) ``deltas``;
+    ``frozen`` (V,) vertices keep theirs."""
+    if passes <= 0 or len(faces) == 0:
+        return deltas
+    v = deltas.shape[1]
+    mean = _side_mean(faces, group, label, v, frozen)
+    flat = np.moveaxis(deltas, 1, 0).reshape(v, -1)
+    for _ in range(passes):
+        flat = mean @ flat
+    return np.moveaxis(flat.reshape(v, *deltas.shape[:1], 3), 0, 1).astype(np.float32)
+
+
+def torn_faces(vertices: np.ndarray, faces: np.ndarray, delta: np.ndarray,
+               stretch: float) -> np.ndarray:
+    """(F,) bool: the faces that (V, 3) ``delta`` folds (normal turned past 90 deg) or tears
+    (an edge grows past ``stretch`` x its neutral length)."""
+    v0 = np.asarray(vertices, np.float64)
+    v1 = v0 + delta
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    n0 = np.cross(v0[b] - v0[a], v0[c] - v0[a])
+    n1 = np.cross(v1[b] - v1[a], v1[c] - v1[a])
+    bad = np.einsum("fc,fc->f", n0, n1) < 0
+    for p, q in ((a, b), (b, c), (c, a)):
+        l0 = np.linalg.norm(v0[p] - v0[q], axis=1)
+        bad |= np.linalg.norm(v1[p] - v1[q], axis=1) > stretch * np.maximum(l0, 1e-12)
+    return bad
+
+
+def smooth_folds(deltas: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                 group: np.ndarray, label: np.ndarray, frozen: np.ndarray, passes: int,
+                 rings: int, stretch: float) -> np.ndarray:
+    """Per control of (K, V, 3) ``deltas``, ``passes`` rounds of one-ring averaging of the
+    vertices within ``rings`` of the faces it folds or tears (``torn_faces``); the vertices
+    around them stay as they are but feed the average; ``frozen`` (V,) ones never move."""
+    if passes <= 0 or len(faces) == 0:
+        return deltas
+    v = len(vertices)
+    mean = _side_mean(faces, group, label, v)
+    ends = (np.r_[faces[:, [0, 1, 2]].ravel(), faces[:, [1, 2, 0]].ravel()],
+            np.r_[faces[:, [1, 2, 0]].ravel(), faces[:, [0, 1, 2]].ravel()])
+    ring = sp.csr_matrix((np.ones(len(ends[0]), bool), ends), shape=(v, v))
+    out = np.array(deltas, np.float32)
+    for k in range(len(out)):
+        bad = torn_faces(vertices, faces, out[k], stretch)
+        if not bad.any():
+            continue
+        near = np.zeros(v, bool)
+        near[faces[bad]] = True
+        for _ in range(rings):
+            near |= ring @ near
+        idx = np.flatnonzero(near & ~frozen)
+        rows = mean[idx]
+        d = out[k].astype(np.float64)
+        for _ in range(passes):
+            d[idx] = rows @ d
+        out[k] = d
+    return out
