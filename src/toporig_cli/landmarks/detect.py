@@ -160,7 +160,8 @@ class FaceDetector:
         """Release the MediaPipe graph."""
         with self._lock:
             if self._landmarker is not None:
-                self._landmarker.close()
+                with _muted_stderr():  # MediaPipe logs each accelerator it destroys
+                    self._landmarker.close()
                 self._landmarker = None
 
     def __enter__(self) -> FaceDetector:
