@@ -5,12 +5,12 @@ The prior carries the template's deltas to each head vertex from the template po
 (``Prior.face`` / ``Prior.bary``). Its error there (the reference minus the prior, taken into
 the template's frame) has a part that repeats from head to head: the detector's landmarks sit
 a little off the same way on every face, the stiff warp and the registration slide the same
-way, the averaging around folds rounds the same ridges. ``CorrectionFit`` averages that error onto the
-template's vertices over a training split; ``TemplateCorrection.term`` adds it back at the
-matched points. The average is shrunk toward zero where few heads saw a vertex (``SHRINK``),
-so an untrained or rarely seen point adds nothing. On the training data about a tenth of the
-prior's squared error is this repeated part; the rest differs per head and stays for the
-network's residual.
+way, the averaging around folds rounds the same ridges. ``CorrectionFit`` averages that error
+onto the template's vertices over a training split; ``TemplateCorrection.term`` adds it back at
+the matched points. The average is shrunk toward zero where few heads saw a vertex
+(``SHRINK``), so an untrained or rarely seen point adds nothing. On the training data about a
+tenth of the prior's squared error is this repeated part; the rest differs per head and stays
+for the network's residual.
 
 Dimension letters: K controls, N template vertices, V head vertices, T template triangles.
 """
