@@ -64,12 +64,19 @@ def normalize_positions(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, f
     return centered / scale, centroid, scale
 
 
-def k_ring(faces: np.ndarray, num_vertices: int, seeds: np.ndarray, hops: int) -> np.ndarray:
-    """(V,) bool: vertices within ``hops`` mesh hops of the ``seeds`` vertex ids."""
+def vertex_adjacency(faces: np.ndarray, num_vertices: int) -> sp.csr_matrix:
+    """(V, V) bool: which vertices share an edge."""
     edges = unique_edges(faces)
-    a = sp.csr_matrix((np.ones(2 * len(edges), bool),
-                       (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                      shape=(num_vertices, num_vertices))
+    return sp.csr_matrix((np.ones(2 * len(edges), bool),
+                          (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                         shape=(num_vertices, num_vertices))
+
+
+def k_ring(faces: np.ndarray, num_vertices: int, seeds: np.ndarray, hops: int,
+           adjacency: sp.csr_matrix | None = None) -> np.ndarray:
+    """(V,) bool: vertices within ``hops`` mesh hops of the ``seeds`` vertex ids (pass
+    ``vertex_adjacency`` when asking many times on one mesh)."""
+    a = adjacency if adjacency is not None else vertex_adjacency(faces, num_vertices)
     mask = np.zeros(num_vertices, bool)
     mask[seeds] = True
     for _ in range(hops):

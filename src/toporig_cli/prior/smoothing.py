@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from toporig_cli.core.geometry import k_ring, vertex_adjacency
+
 
 def _side_mean(faces: np.ndarray, group: np.ndarray, label: np.ndarray, num_vertices: int,
                frozen: np.ndarray | None = None) -> sp.csr_matrix:
@@ -54,16 +56,27 @@ def torn_faces(vertices: np.ndarray, faces: np.ndarray, delta: np.ndarray,
                stretch: float) -> np.ndarray:
     """(F,) bool: the faces that (V, 3) ``delta`` folds (normal turned past 90 deg) or tears
     (an edge grows past ``stretch`` x its neutral length)."""
+    return _tear_test(vertices, faces, stretch)(delta)
+
+
+def _tear_test(vertices: np.ndarray, faces: np.ndarray, stretch: float):
+    """``torn_faces`` as a function of the delta alone, the neutral's normals and edge lengths
+    computed once."""
     v0 = np.asarray(vertices, np.float64)
-    v1 = v0 + delta
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
     n0 = np.cross(v0[b] - v0[a], v0[c] - v0[a])
-    n1 = np.cross(v1[b] - v1[a], v1[c] - v1[a])
-    bad = np.einsum("fc,fc->f", n0, n1) < 0
-    for p, q in ((a, b), (b, c), (c, a)):
-        l0 = np.linalg.norm(v0[p] - v0[q], axis=1)
-        bad |= np.linalg.norm(v1[p] - v1[q], axis=1) > stretch * np.maximum(l0, 1e-12)
-    return bad
+    edges = ((a, b), (b, c), (c, a))
+    limits = [stretch * np.maximum(np.linalg.norm(v0[p] - v0[q], axis=1), 1e-12)
+              for p, q in edges]
+
+    def torn(delta: np.ndarray) -> np.ndarray:
+        v1 = v0 + delta
+        bad = np.einsum("fc,fc->f", n0, np.cross(v1[b] - v1[a], v1[c] - v1[a])) < 0
+        for (p, q), limit in zip(edges, limits):
+            bad |= np.linalg.norm(v1[p] - v1[q], axis=1) > limit
+        return bad
+
+    return torn
 
 
 def smooth_folds(deltas: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
@@ -76,18 +89,14 @@ def smooth_folds(deltas: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
         return deltas
     v = len(vertices)
     mean = _side_mean(faces, group, label, v)
-    ends = (np.r_[faces[:, [0, 1, 2]].ravel(), faces[:, [1, 2, 0]].ravel()],
-            np.r_[faces[:, [1, 2, 0]].ravel(), faces[:, [0, 1, 2]].ravel()])
-    ring = sp.csr_matrix((np.ones(len(ends[0]), bool), ends), shape=(v, v))
+    ring = vertex_adjacency(faces, v)
+    torn = _tear_test(vertices, faces, stretch)
     out = np.array(deltas, np.float32)
     for k in range(len(out)):
-        bad = torn_faces(vertices, faces, out[k], stretch)
+        bad = torn(out[k])
         if not bad.any():
             continue
-        near = np.zeros(v, bool)
-        near[faces[bad]] = True
-        for _ in range(rings):
-            near |= ring @ near
+        near = k_ring(faces, v, np.unique(faces[bad]), rings, adjacency=ring)
         idx = np.flatnonzero(near & ~frozen)
         rows = mean[idx]
         d = out[k].astype(np.float64)
