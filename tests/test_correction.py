@@ -124,6 +124,29 @@ def test_train_correction_cli_writes_a_loadable_correction(tmp_path: Path) -> No
     np.testing.assert_allclose(parallel.deltas, corr.deltas, atol=2e-3 * np.abs(corr.deltas).max())
 
 
+def test_train_correction_adds_up_several_builds(tmp_path: Path) -> None:
+    """Repeated --data: the samples of every build count once; one build's fit differs; the
+    network models refuse more than one folder in one line."""
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    one = write_synthetic_dataset(tmp_path / "one", identities=4, seed=0)
+    two = write_synthetic_dataset(tmp_path / "two", identities=5, seed=1)
+    res = CliRunner().invoke(app, ["train", "--data", str(one), "--data", str(two), "--out",
+                                   str(tmp_path / "run"), "--model", "correction", "--jobs", "2"])
+    assert res.exit_code == 0, res.output
+    both = load_correction(tmp_path / "run" / "prior_correction.safetensors")
+    assert both.meta["samples"] == 2 * (2 + 3) and both.meta["identities"] == 5
+    res = CliRunner().invoke(app, ["train", "--data", str(one), "--out", str(tmp_path / "r1"),
+                                   "--model", "correction"])
+    alone = load_correction(tmp_path / "r1" / "prior_correction.safetensors")
+    assert not np.allclose(alone.deltas, both.deltas)
+    res = CliRunner().invoke(app, ["train", "--data", str(one), "--data", str(two), "--out",
+                                   str(tmp_path / "r2")])
+    assert isinstance(res.exception, InputError) and "only --model correction" in str(res.exception)
+
+
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     """What `rig` and `eval` run by default on a real head: the prior at full resolution, plus
     the bundled correction at every vertex's matched template point."""

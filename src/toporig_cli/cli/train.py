@@ -18,8 +18,10 @@ _DEFAULTS = TrainConfig(data=Path("."), out=Path("."))
 
 @app.command("train")
 def train_cli(
-    data: Annotated[Path, typer.Option("--data", help="Folder made by `toporig data build`.",
-                                       exists=True, file_okay=False)],
+    data: Annotated[list[Path], typer.Option(
+        "--data", help="Folder made by `toporig data build`. --model correction takes several "
+                       "(repeat --data): builds of different seeds add up.",
+        exists=True, file_okay=False)],
     out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
     model: Annotated[str, typer.Option(
         help="toporig: learn a residual on top of the correspondence prior (the default rig); "
@@ -84,7 +86,7 @@ def train_cli(
 
     Then: toporig train --data data/ --out runs/r2 --stage 2 --init runs/r1/best.safetensors --epochs 10
 
-    Example: toporig train --data data/ --out runs/c1 --model correction
+    Example: toporig train --data data/ --data data2/ --out runs/c1 --model correction
     """
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
@@ -94,7 +96,10 @@ def train_cli(
         return
     if model not in ("toporig", "paper"):
         raise InputError(f"--model must be toporig, paper or correction, got {model!r}")
-    cfg = TrainConfig(data=data, out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
+    if len(data) != 1:
+        raise InputError(f"--model {model} trains on one --data folder (got {len(data)}); "
+                         "only --model correction takes several")
+    cfg = TrainConfig(data=data[0], out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
                       val_meshes=val_meshes,
                       max_minutes=max_minutes, streams=tuple(s for s in streams.split(",") if s),
@@ -114,8 +119,8 @@ def train_cli(
     console.print(json.dumps(state))
 
 
-def _train_correction(data: Path, out: Path, jobs: int) -> None:
-    """--model correction: one pass over the training split (the prior of every sample)."""
+def _train_correction(data: list[Path], out: Path, jobs: int) -> None:
+    """--model correction: one pass over the training splits (the prior of every sample)."""
     from toporig_cli.data.dataset import DataDir
     from toporig_cli.model.correction import FILE
     from toporig_cli.train.correction import fit_correction
@@ -126,7 +131,7 @@ def _train_correction(data: Path, out: Path, jobs: int) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with progress() as bar:
         task = bar.add_task("prior correction", total=None, info="")
-        corr = fit_correction(DataDir(data), jobs=jobs,
+        corr = fit_correction([DataDir(d) for d in data], jobs=jobs,
                               on_progress=lambda done, total, info: bar.update(
                                   task, completed=done, total=total, info=info))
     corr.save(target)

@@ -8,7 +8,7 @@ the bundled template), so the correction learns the errors that happen at infere
 from __future__ import annotations
 
 import multiprocessing as mp
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -25,34 +25,39 @@ CHUNK = 8
 """Samples per worker task with ``jobs`` > 1 (progress is reported per task)."""
 
 
-def fit_correction(data: DataDir, split: str = "train", limit: int | None = None,
-                   shrink: float = SHRINK, jobs: int = 1,
+def fit_correction(data: DataDir | Sequence[DataDir], split: str = "train",
+                   limit: int | None = None, shrink: float = SHRINK, jobs: int = 1,
                    on_progress: Callable[[int, int, str], None] | None = None
                    ) -> TemplateCorrection:
-    """The shrunk mean prior error of the bundled template over ``split``'s samples (both
-    streams; the first ``limit`` identities), in ``jobs`` processes."""
-    records = split_records(data, split, limit)
+    """The shrunk mean prior error of the bundled template over ``split``'s samples of one or
+    more built data sets (both streams; the first ``limit`` identities of each), in ``jobs``
+    processes. Builds made with different seeds hold different identities, so several builds
+    add up to a larger training set without rebuilding the first."""
+    dirs = [data] if isinstance(data, DataDir) else list(data)
+    work = [(d.root, r) for d in dirs for r in split_records(d, split, limit)]
     fit = CorrectionFit(LEARNED, len(bundled_template().vertices))
     done = 0
     if jobs <= 1:
-        for record in records:
-            _add_sample(fit, data, record)
+        opened = {d.root: d for d in dirs}
+        for root, record in work:
+            _add_sample(fit, opened[root], record)
             done += 1
             if on_progress is not None:
-                on_progress(done, len(records), record["id"])
+                on_progress(done, len(work), record["id"])
     else:
-        chunks = [records[i:i + CHUNK] for i in range(0, len(records), CHUNK)]
+        chunks = [work[i:i + CHUNK] for i in range(0, len(work), CHUNK)]
         # spawn, not fork: a forked child of a process with torch or MediaPipe threads can hang
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-            tasks = {pool.submit(_fit_chunk, data.root, chunk): chunk for chunk in chunks}
+            tasks = {pool.submit(_fit_chunk, chunk): chunk for chunk in chunks}
             for task in as_completed(tasks):
                 fit.merge(task.result())
                 done += len(tasks[task])
                 if on_progress is not None:
-                    on_progress(done, len(records), tasks[task][-1]["id"])
-    return fit.finish(shrink, {"data": str(data.root), "split": split,
-                               "identities": len({int(r["identity"]) for r in records}),
-                               "template": bundled_template().name})
+                    on_progress(done, len(work), tasks[task][-1][1]["id"])
+    identities = sum(len({int(r["identity"]) for root, r in work if root == d.root})
+                     for d in dirs)
+    return fit.finish(shrink, {"data": ",".join(str(d.root) for d in dirs), "split": split,
+                               "identities": identities, "template": bundled_template().name})
 
 
 def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:
@@ -64,10 +69,10 @@ def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:
     fit.add(prior, tmpl.faces, sample.deltas, sample.control_mask)
 
 
-def _fit_chunk(root: Path, records: list[dict]) -> CorrectionFit:
-    """One worker task: the sums of a few samples."""
-    data = DataDir(root)
+def _fit_chunk(work: list[tuple[Path, dict]]) -> CorrectionFit:
+    """One worker task: the sums of a few (data folder, record) samples."""
     fit = CorrectionFit(LEARNED, len(bundled_template().vertices))
-    for record in records:
-        _add_sample(fit, data, record)
+    opened = {root: DataDir(root) for root in {root for root, _ in work}}
+    for root, record in work:
+        _add_sample(fit, opened[root], record)
     return fit
