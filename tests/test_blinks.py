@@ -76,43 +76,124 @@ def test_lengthened_blinks_keep_the_lids_off_the_eyeballs() -> None:
 
 
 
-def test_closed_lids_cover_the_cornea() -> None:
-    """The cartoon's bulging corneas: at full weight the shut lid hides the iris in a front view
-    of each eye but for a slit at the outer corner where the lids do not meet (measured: 272
-    of the right iris's 9,200 neutral pixels and 27 of the left's 7,977; before the lid was
-    wrapped over the eye, a lens-shaped hole through the right lid showed 1,270)."""
+@pytest.fixture(scope="module")
+def cartoon_blinks():
+    """The cartoon's two blinks as `rig` ships them, and per eye a front-view camera's rays."""
     pytest.importorskip("mediapipe")
-    from toporig_cli.landmarks.render import RayTarget, frame_mesh
+    from toporig_cli.landmarks.render import frame_mesh
     from toporig_cli.rig.cavity import EYE_LOOPS
-    from toporig_cli.rig.eyeball import IRIS_ANGLE_DEG
     from toporig_cli.rig.gaze import find_eyes
     from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
     res = rig_asset(load_asset(EXAMPLES / "cartoon.glb"), None,
                     RigOptions(controls=("eyeBlink_L", "eyeBlink_R")))
     mesh, lm = res.welded, res.landmarks
-    v, f = mesh.vertices, mesh.faces
-    counts = {}
+    views = []
     for eye in find_eyes(mesh, lm):
         loop = lm.points[list(EYE_LOOPS[0 if eye.suffix == "_R" else 1])]
-        cam = frame_mesh(v, lm.up, lm.forward, 0.0, width=256, height=256, margin=1.6,
-                         focus=loop[np.isfinite(loop).all(1)])
+        cam = frame_mesh(mesh.vertices, lm.up, lm.forward, 0.0, width=256, height=256,
+                         margin=1.6, focus=loop[np.isfinite(loop).all(1)])
         px = np.stack(np.meshgrid(np.arange(256) + 0.5, np.arange(256) + 0.5), -1)
-        origins, dirs = cam.pixel_rays(px.reshape(-1, 2))
+        views.append((eye, *cam.pixel_rays(px.reshape(-1, 2))))
+    return res, views
+
+
+def _first_hits(res, eye, origins, dirs, w: float):
+    """The blink of ``eye``'s side at weight ``w``: (moved vertices, eye-face mask, face hit,
+    hit points) of the rays."""
+    from toporig_cli.landmarks.render import RayTarget
+
+    v, f = res.welded.vertices, res.welded.faces
+    moved = v + w * res.deltas[res.names.index("eyeBlink" + eye.suffix)]
+    is_eye = np.zeros(len(v), bool)
+    is_eye[eye.vertices] = True
+    face, _, hit = RayTarget(moved, f).intersect(origins, dirs)
+    return moved, is_eye[f].all(1), face, hit
+
+
+def test_closed_lids_cover_the_cornea(cartoon_blinks) -> None:
+    """The cartoon's bulging corneas: at full weight the shut lid hides the iris in a front view
+    of each eye but for a slit at the outer corner where the lids do not meet (measured: 272
+    of the right iris's 9,200 neutral pixels and 27 of the left's 7,977; before the lid was
+    wrapped over the eye, a lens-shaped hole through the right lid showed 1,270)."""
+    from toporig_cli.rig.eyeball import IRIS_ANGLE_DEG
+
+    res, views = cartoon_blinks
+    counts = {}
+    for eye, origins, dirs in views:
         axis = eye.iris_center - eye.center
         axis /= np.linalg.norm(axis)
-        is_eye = np.zeros(len(v), bool)
-        is_eye[eye.vertices] = True
 
         def iris_pixels(w: float) -> int:
-            moved = v + w * res.deltas[res.names.index("eyeBlink" + eye.suffix)]
-            face, _, hit = RayTarget(moved, f).intersect(origins, dirs)
+            moved, eye_face, face, hit = _first_hits(res, eye, origins, dirs, w)
             on_eye = face >= 0
-            on_eye[on_eye] = is_eye[f[face[on_eye]]].all(1)
-            rel = hit[on_eye] - eye.center
+            on_eye[on_eye] = eye_face[face[on_eye]]
+            drawn_back = moved[eye.vertices[0]] - res.welded.vertices[eye.vertices[0]]
+            rel = hit[on_eye] - (eye.center + drawn_back)
             cos = rel @ axis / np.linalg.norm(rel, axis=1)
             return int((cos > np.cos(np.radians(IRIS_ANGLE_DEG))).sum())
 
         counts[eye.side] = (iris_pixels(0.0), iris_pixels(1.0))
     print("iris pixels (neutral, shut)", counts)
     assert all(neutral > 1000 and shut < 0.05 * neutral for neutral, shut in counts.values())
+
+
+def test_the_eye_stays_behind_the_lid_all_through_a_blink(cartoon_blinks) -> None:
+    """A morph target moves the lid along a straight line, which would cut through the round
+    eye; the blink draws its eye back (``blink_recess``), so at half and three-quarter weight
+    no front-view pixel shows the eye with lid skin just behind it (measured: 0 and 0 px per
+    eye; without the recess 1,321 / 914 px left and 1,843 / 1,408 px right)."""
+    from toporig_cli.landmarks.render import RayTarget
+
+    res, views = cartoon_blinks
+    recess = {e["side"]: e.get("blink_recess", 0.0) for e in res.info["eyes"]}
+    assert all(0.1 < r <= 0.4 for r in recess.values()), recess
+    for eye, origins, dirs in views:
+        for w in (0.5, 0.75):
+            moved, eye_face, face, hit = _first_hits(res, eye, origins, dirs, w)
+            on = face >= 0
+            on[on] = eye_face[face[on]]
+            skin, _, behind = RayTarget(moved, res.welded.faces[~eye_face]).intersect(
+                hit[on] + 1e-4 * eye.radius * dirs[on], dirs[on])
+            poke = (skin >= 0) & (np.linalg.norm(behind - hit[on], axis=1) < 0.3 * eye.radius)
+            assert poke.sum() < 30, (eye.side, w, int(poke.sum()))
+
+
+def test_blink_recess_keeps_a_sweeping_lid_outside_a_round_eye() -> None:
+    """A lid patch sweeping 70 deg over a unit eye: each vertex shut where the eye's surface
+    carries it, but its straight path cuts up to 1 - 1.05 cos 35 deg = 0.14 radii deep halfway.
+    The recess draws the eye back along its axis until (all but the last few per cent of) that
+    depth is gone; a short sweep, whose chord clears the eye, gets none."""
+    import trimesh
+
+    from toporig_cli.rig.gaze import Eye
+    from toporig_cli.rig.lid_follow import RECESS_WEIGHTS, blink_recess
+
+    ball = trimesh.creation.icosphere(4)
+    th, ph = np.meshgrid(np.radians(np.linspace(20, 40, 6)), np.radians(np.linspace(-30, 30, 7)),
+                         indexing="ij")
+    lid = 1.05 * np.stack([np.cos(th) * np.sin(ph), np.sin(th), np.cos(th) * np.cos(ph)],
+                          -1).reshape(-1, 3)
+
+    def turn(deg: float) -> np.ndarray:  # about +x: the front of the eye turns down
+        a = np.radians(deg)
+        return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+    grid = np.arange(42).reshape(6, 7)
+    quads = np.stack([grid[:-1, :-1], grid[1:, :-1], grid[1:, 1:], grid[:-1, 1:]], -1).reshape(-1, 4)
+    lid_faces = np.r_[quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]] + len(ball.vertices)
+    v = np.r_[ball.vertices, lid]
+    faces = np.r_[ball.faces, lid_faces]
+    eye = Eye("left", np.arange(len(ball.vertices)), (0,), np.zeros(3), 1.0, np.array([0, 0, 1.0]))
+    delta = np.zeros_like(v)
+    delta[len(ball.vertices):] = lid @ turn(70.0).T - lid
+    shift = blink_recess(delta, eye, v, faces, eye.vertices)
+    assert shift[2] < -0.1 and abs(shift[0]) < 1e-9 and abs(shift[1]) < 1e-9
+
+    def deepest(back: np.ndarray) -> float:
+        return max((1.0 - np.linalg.norm(lid + w * delta[len(ball.vertices):] - w * back,
+                                         axis=1)).max() for w in RECESS_WEIGHTS)
+
+    assert deepest(np.zeros(3)) > 0.12 and deepest(shift) < 0.04  # within RECESS_SLACK
+    delta[len(ball.vertices):] = lid @ turn(14.0).T - lid  # its chord stays outside
+    assert not blink_recess(delta, eye, v, faces, eye.vertices).any()

@@ -188,8 +188,21 @@ def test_gaze_is_rigid_rotation(run):
         near = np.min([np.linalg.norm(mesh.vertices[skin] - e["center"], axis=1)
                        for e in eyes], axis=0) < 3.0 * r
         assert skin_motion.max() > 0.05 * r and skin_motion[~near].max() < 0.02 * r
-    other = [i for i in range(len(res.names)) if i not in gaze]
+    blinks = [i for i, n in enumerate(res.names) if n.startswith("eyeBlink")]
+    other = [i for i in range(len(res.names)) if i not in gaze + blinks]
     assert np.abs(res.deltas[other][:, eye_ids]).max() == 0
+    for j in blinks:  # a blink may draw its own eye back, rigidly, along the eye's axis
+        d = res.deltas[j, eye_ids]
+        for e in eyes:
+            mine = np.linalg.norm(p - np.array(e["center"]), axis=1) < 1.5 * e["radius"]
+            ours = res.names[j].endswith(("_L", "Left") if e["side"] == "left"
+                                         else ("_R", "Right"))
+            shift = d[mine] - d[mine][0]
+            assert np.abs(shift).max() < 1e-6 * e["radius"]  # rigid: one translation
+            depth = np.linalg.norm(d[mine][0]) / e["radius"]
+            assert depth <= 0.4 + 1e-6 and (ours or depth == 0), (res.names[j], e["side"])
+            if ours:
+                assert abs(depth - e.get("blink_recess", 0.0)) < 1e-4
 
 
 def test_teeth_are_rigid(run):
@@ -409,7 +422,7 @@ def test_missing_eyes_get_inserted_eyeballs(head, net):
     lm2 = replace(lm, face=np.where(gone, -1, lm.face), points=np.where(gone[:, None], np.nan,
                                                                          lm.points))
     res = rig_asset(asset, net[0], RigOptions(controls=("eyeLookUp_L", "eyeLookIn_R",
-                                                        "jawOpen")),
+                                                        "jawOpen", "eyeBlink_L")),
                     meta=net[1], landmarks=lm2)
     assert [e["inserted"] for e in res.info["eyes"]] == [True, True]
     balls = [x for x in res.extras if x.role == "eyeball"]
@@ -420,6 +433,11 @@ def test_missing_eyes_get_inserted_eyeballs(head, net):
         c, r = np.array(e["center"]), e["radius"]
         for j, name in enumerate(res.names):
             d = x.deltas[j]
+            if name == "eyeBlink_L":  # at most drawn back, rigidly, by its blink's recess
+                recess = e.get("blink_recess", 0.0) if x.side == "left" else 0.0
+                np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape), atol=1e-6 * r)
+                assert np.linalg.norm(d[0]) == pytest.approx(recess * r, abs=1e-4 * r)
+                continue
             np.testing.assert_allclose(np.linalg.norm(x.positions + d - c, axis=1),
                                        np.linalg.norm(x.positions - c, axis=1), atol=1e-4 * r)
             ours = name.startswith("eyeLook") and name.endswith("_L" if x.side == "left"

@@ -8,7 +8,10 @@ the turned eye at full weight: offenders are pushed out radially to the eye's su
 A shut blink wraps its lid over the still eye instead (``blink_clear_of_eyes``): every lid
 vertex, and the margin tucked against the eyeball at neutral where no lid skin covers it when
 shut, ends outside the eye's ray-cast surface, the push spread smoothly over the lid, so no
-cornea bulge shows through a hole in it.
+cornea bulge shows through a hole in it. A morph target moves the lid along a straight line,
+which cuts through the round eye halfway down; so a blink also draws its eye back along the
+eye's axis, rigidly, by as little as keeps the lid outside the eye at every weight
+(``blink_recess``), as a real globe retracts a millimetre or two when the lids close.
 
 The eye's surface in a direction w from its centre is the largest distance among the eye's
 points (its welded layers and added parts) whose directions are nearest w (``SURFACE_K``), so
@@ -52,6 +55,15 @@ tucked against the eyeball: wrapped over the eye when the shut lid leaves them u
 (``_exposed``), left behind the lid skin otherwise (a lining); deeper ones are behind the eye."""
 WRAP_PASSES = 4
 """Passes spreading a blink's push over the lid (``_shrink_wrap``); each reaches one ring."""
+RECESS_MAX = 0.4
+RECESS_STEP = 0.025
+"""A blink draws its eye back along the eye's axis by up to ``RECESS_MAX`` radii at full weight,
+in ``RECESS_STEP`` steps (``blink_recess``)."""
+RECESS_WEIGHTS = np.linspace(0.1, 0.9, 9)
+"""Blink weights at which the lid is checked against the drawn-back eye."""
+RECESS_SLACK = 0.05
+"""The recess is the smallest step whose total lid depth in the eye is within this fraction of
+the deepest step's (more recess than that buys almost nothing)."""
 
 
 def _surface(points: np.ndarray, center: np.ndarray):
@@ -175,6 +187,73 @@ def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
             _push_out(d, eye, v, _turn(eye, v, None, None, {}, name), still_ids, faces)
         out[name] = d.astype(np.float32)
     return out
+
+
+def blink_recesses(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
+                   vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None
+                   ) -> dict[str, tuple[int, np.ndarray]]:
+    """{blink control: (index into ``eyes``, (3,) rigid translation of that eye at full
+    weight)} for the blinks among ``controls`` of the learned targets (K, V, 3), after
+    ``hold_eyes``; blinks that need no recess are left out."""
+    row = {c: i for i, c in enumerate(controls)}
+    still_ids = _still(eyes, rigid)
+    out = {}
+    for e_i, eye in enumerate(eyes):
+        name = "eyeBlink" + eye.suffix
+        if name in row:
+            shift = blink_recess(learned[row[name]], eye, vertices, faces, still_ids)
+            if shift.any():
+                out[name] = (e_i, shift)
+    return out
+
+
+def blink_recess(delta: np.ndarray, eye: Eye, vertices: np.ndarray, faces: np.ndarray,
+                 still_ids: np.ndarray) -> np.ndarray:
+    """(3,) how far a blink's still eye is drawn back at full weight, so its lid's straight
+    path (``delta`` (V, 3)) stays outside it at ``RECESS_WEIGHTS``: a lid vertex outside the
+    eye at neutral must stay outside; a margin tucked inside that the shut lid leaves uncovered
+    (``_exposed``) may be no deeper than its neutral depth shrunk linearly to zero at the shut
+    weight (a lining the shut lid covers does not count). Only lid in front of the eye's
+    equator counts: drawing the eye back takes it into the socket behind, which no one sees.
+    Zero when the path clears the still eye."""
+    v = np.asarray(vertices, float)
+    c, r = eye.center, eye.radius
+    pts = eye_points(eye, v)
+    axis = np.asarray(eye.iris_center, float) - c
+    if len(pts) < 4 or not np.linalg.norm(axis) > 1e-9 * r:
+        return np.zeros(3)
+    axis /= np.linalg.norm(axis)
+    radius = _ray_surface(pts, eye_triangles(eye, faces, len(v)), c)
+    cand = np.setdiff1d(np.flatnonzero(np.linalg.norm(v - c, axis=1) < NEIGHBOURHOOD * r),
+                        still_ids)
+    d = np.asarray(delta, float)[cand]
+    moving = (np.linalg.norm(d, axis=1) > 1e-3 * r) & ((v[cand] - c) @ axis > 0.0)
+    rel0, d = v[cand[moving]] - c, d[moving]
+    if not len(rel0):
+        return np.zeros(3)
+    n0 = np.linalg.norm(rel0, axis=1)
+    depth0 = radius(rel0 / n0[:, None]) - n0
+    keep = depth0 <= TUCKED * r
+    tucked = keep & (depth0 > INSIDE_TOLERANCE * r)
+    ids = cand[moving][tucked]
+    shut = rel0[tucked] + d[tucked]
+    keep[tucked] = _exposed(v + np.asarray(delta, float), faces, ids,
+                            shut / np.maximum(np.linalg.norm(shut, axis=1), 1e-12)[:, None], r)
+    rel0, d, depth0 = rel0[keep], d[keep], np.maximum(depth0[keep], 0.0)
+    steps = np.arange(0.0, RECESS_MAX + 1e-9, RECESS_STEP) * r
+    w = RECESS_WEIGHTS
+    # lid positions relative to the drawn-back centre: (steps, weights, n, 3)
+    rel = (rel0[None, None] + w[None, :, None, None] * d[None, None]
+           + (steps[:, None] * w[None, :])[:, :, None, None] * axis)
+    dist = np.linalg.norm(rel, axis=-1)
+    depth = radius((rel / np.maximum(dist, 1e-12)[..., None]).reshape(-1, 3)).reshape(
+        dist.shape) - dist
+    allowed = (1.0 - w)[None, :, None] * depth0[None, None]
+    total = np.maximum(depth - allowed, 0.0).sum(axis=(1, 2))
+    if not total[0] > 0:
+        return np.zeros(3)
+    best = int(np.flatnonzero(total <= total.min() + RECESS_SLACK * (total[0] - total.min()))[0])
+    return -steps[best] * axis
 
 
 def _still(eyes: Sequence[Eye], rigid: np.ndarray | None) -> np.ndarray:

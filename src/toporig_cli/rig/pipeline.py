@@ -20,7 +20,9 @@ Stages (each timed into ``RigResult.timings``):
    untrained). ``--model paper`` runs the paper's network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
    network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
-   eyeball (``rig.lid_follow.hold_eyes``); gaze = rigid rotations about each
+   eyeball (``rig.lid_follow.hold_eyes``), and a blink draws its eyeball back rigidly by as
+   little as keeps the lid's straight path outside it at every weight
+   (``rig.lid_follow.blink_recess``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
@@ -166,7 +168,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
     from toporig_cli.rig import gaze as gz
     from toporig_cli.rig import mouth as mo
-    from toporig_cli.rig.lid_follow import hold_eyes, lid_follow_targets
+    from toporig_cli.rig.lid_follow import blink_recesses, hold_eyes, lid_follow_targets
     from toporig_cli.rig.procedural_mouth import build_inner_mouth
 
     opts = options or RigOptions()
@@ -233,6 +235,9 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
 
     with timer("post"):
         hold_eyes(learned, jaw_needed, eyes, mesh.vertices, mesh.faces, oral_ids)
+        recess = blink_recesses(learned, jaw_needed, eyes, mesh.vertices, mesh.faces, oral_ids)
+        for name, (e_i, shift) in recess.items():
+            info["eyes"][e_i]["blink_recess"] = float(np.linalg.norm(shift) / eyes[e_i].radius)
         # lower-jaw rigid motion of every learned control (identity for non-jaw controls)
         try:
             if not jaw_needed:
@@ -313,6 +318,12 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                                 extra_d[n_i][j] += extra_g[x_i][s]
                     continue
                 deltas[j] += learned[row[s]]
+                if s in recess:
+                    e_i, shift = recess[s]
+                    deltas[j, eyes[e_i].vertices] += shift.astype(np.float32)
+                    for n_i, (ee, _, _) in enumerate(eye_extras):
+                        if ee == e_i:
+                            extra_d[n_i][j] += shift
                 if mouth_parts:
                     r_, t_ = rot[row[s]], trans[row[s]]
                     for m_i, x in enumerate(mouth_parts):
