@@ -50,10 +50,11 @@ def fit_correction(data: DataDir | Sequence[DataDir], split: str = "train",
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
             tasks = {pool.submit(_fit_chunk, chunk): chunk for chunk in chunks}
             for task in as_completed(tasks):
+                chunk = tasks.pop(task)  # a finished task's sums are freed once merged
                 fit.merge(task.result())
-                done += len(tasks[task])
+                done += len(chunk)
                 if on_progress is not None:
-                    on_progress(done, len(work), tasks[task][-1][1]["id"])
+                    on_progress(done, len(work), chunk[-1][1]["id"])
     identities = sum(len({int(r["identity"]) for root, r in work if root == d.root})
                      for d in dirs)
     return fit.finish(shrink, {"data": ",".join(str(d.root) for d in dirs), "split": split,
