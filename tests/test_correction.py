@@ -147,6 +147,38 @@ def test_train_correction_adds_up_several_builds(tmp_path: Path) -> None:
     assert isinstance(res.exception, InputError) and "only --model correction" in str(res.exception)
 
 
+def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> None:
+    """The sums beside the correction finish again with another --shrink, no pass over the
+    heads: the same shrink gives the same correction, a larger one a smaller correction."""
+    import inspect
+
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+    from toporig_cli.cli.train import train_cli
+    from toporig_cli.model.correction import SHRINK, SUMS_FILE
+
+    assert inspect.signature(train_cli).parameters["shrink"].default == SHRINK
+    data = write_synthetic_dataset(tmp_path / "data", identities=4)
+    res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(tmp_path / "a"),
+                                   "--model", "correction"])
+    assert res.exit_code == 0, res.output
+    first = load_correction(tmp_path / "a" / "prior_correction.safetensors")
+    sums = tmp_path / "a" / SUMS_FILE
+    for shrink, out in ((SHRINK, "b"), (10 * SHRINK, "c")):
+        res = CliRunner().invoke(app, ["train", "--sums", str(sums), "--shrink", str(shrink),
+                                       "--out", str(tmp_path / out), "--model", "correction"])
+        assert res.exit_code == 0, res.output
+    same = load_correction(tmp_path / "b" / "prior_correction.safetensors")
+    less = load_correction(tmp_path / "c" / "prior_correction.safetensors")
+    np.testing.assert_array_equal(same.deltas, first.deltas)
+    assert same.meta["samples"] == first.meta["samples"] == 4
+    assert 0 < np.abs(less.deltas).max() < np.abs(first.deltas).max()
+    res = CliRunner().invoke(app, ["train", "--sums", str(sums), "--data", str(data), "--out",
+                                   str(tmp_path / "d"), "--model", "correction"])
+    assert isinstance(res.exception, InputError) and "not both" in str(res.exception)
+
+
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     """What `rig` and `eval` run by default on a real head: the prior at full resolution, plus
     the bundled correction at every vertex's matched template point."""

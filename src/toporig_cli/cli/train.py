@@ -18,11 +18,11 @@ _DEFAULTS = TrainConfig(data=Path("."), out=Path("."))
 
 @app.command("train")
 def train_cli(
-    data: Annotated[list[Path], typer.Option(
+    out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
+    data: Annotated[Optional[list[Path]], typer.Option(
         "--data", help="Folder made by `toporig data build`. --model correction takes several "
                        "(repeat --data): builds of different seeds add up.",
-        exists=True, file_okay=False)],
-    out: Annotated[Path, typer.Option("--out", help="Run folder: checkpoints, log, curves.")],
+        exists=True, file_okay=False)] = None,
     model: Annotated[str, typer.Option(
         help="toporig: learn a residual on top of the correspondence prior (the default rig); "
              "paper: the paper's network, predicting displacements outright; correction: the "
@@ -61,6 +61,13 @@ def train_cli(
     image_meshes: Annotated[int, typer.Option(help="Stage 2: training meshes to render image "
                                                     "pairs for (0: all).", min=0)] = _DEFAULTS.image_meshes,
     jobs: Annotated[int, typer.Option(help="--model correction: worker processes.", min=1)] = 1,
+    shrink: Annotated[float, typer.Option(
+        help="--model correction: pseudo-count of zero error added to every template point's "
+             "mean (more: a smaller correction).", min=0.0)] = 300.0,
+    sums: Annotated[Optional[Path], typer.Option(
+        help="--model correction: finish from the error sums of an earlier fit "
+             "(RUN/correction_sums.safetensors) with another --shrink, instead of a pass "
+             "over --data.", exists=True, dir_okay=False)] = None,
 ) -> None:
     """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
 
@@ -72,7 +79,9 @@ def train_cli(
     --model correction fits that template-space correction instead: the prior's mean error per
     template vertex over the training split, one pass, written to
     OUT/prior_correction.safetensors (ship it as weights/prior_correction.safetensors; measure
-    it first with `toporig eval --correction FILE`).
+    it first with `toporig eval --correction FILE`). The error sums go beside it
+    (OUT/correction_sums.safetensors): `--sums FILE --shrink S` finishes them again with
+    another shrink in seconds, to choose it on validation.
 
     Writes OUT/best.safetensors (+ .json: config, controls, validation MAE/Q95 in mm beside zero
     displacement), OUT/last.safetensors, OUT/log.jsonl and OUT/curves.png. Checkpoints every few
@@ -91,8 +100,9 @@ def train_cli(
     from toporig_cli.train.loop import train
     from toporig_cli.train.report import plot_curves
 
+    data = data or []
     if model == "correction":
-        _train_correction(data, out, jobs)
+        _train_correction(data, out, jobs, shrink, sums)
         return
     if model not in ("toporig", "paper"):
         raise InputError(f"--model must be toporig, paper or correction, got {model!r}")
@@ -119,21 +129,31 @@ def train_cli(
     console.print(json.dumps(state))
 
 
-def _train_correction(data: list[Path], out: Path, jobs: int) -> None:
-    """--model correction: one pass over the training splits (the prior of every sample)."""
+def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float,
+                      sums: Path | None) -> None:
+    """--model correction: one pass over the training splits (the prior of every sample), its
+    sums kept beside the correction; or, with ``sums``, just the finish."""
     from toporig_cli.data.dataset import DataDir
-    from toporig_cli.model.correction import FILE
-    from toporig_cli.train.correction import fit_correction
+    from toporig_cli.model.correction import FILE, SUMS_FILE, CorrectionFit
+    from toporig_cli.train.correction import accumulate_errors
 
+    if bool(data) == (sums is not None):
+        raise InputError("--model correction takes --data (one or more) or --sums, not both")
     target = out / FILE
     if target.exists():
         raise InputError(f"{target} exists; remove it or pick another --out")
     out.mkdir(parents=True, exist_ok=True)
-    with progress() as bar:
-        task = bar.add_task("prior correction", total=None, info="")
-        corr = fit_correction([DataDir(d) for d in data], jobs=jobs,
-                              on_progress=lambda done, total, info: bar.update(
-                                  task, completed=done, total=total, info=info))
+    if sums is not None:
+        fit, meta = CorrectionFit.load(sums)
+        meta = dict(meta, sums=str(sums))
+    else:
+        with progress() as bar:
+            task = bar.add_task("prior correction", total=None, info="")
+            fit, meta = accumulate_errors([DataDir(d) for d in data], jobs=jobs,
+                                          on_progress=lambda done, total, info: bar.update(
+                                              task, completed=done, total=total, info=info))
+        fit.save(out / SUMS_FILE, meta)
+    corr = fit.finish(shrink, meta)
     corr.save(target)
     console.print(f"{target}: {corr.meta['samples']} samples, "
                   f"{corr.meta['identities']} identities, shrink {corr.meta['shrink']:g}")

@@ -32,6 +32,8 @@ about a hundred heads' vertices (chosen on the built val split: 30 to 1000 all b
 100 to 300 best)."""
 FILE = "prior_correction.safetensors"
 FORMAT = "toporig-prior-correction/1"
+SUMS_FILE = "correction_sums.safetensors"
+SUMS_FORMAT = "toporig-correction-sums/1"
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,41 @@ class CorrectionFit:
         self.num += other.num
         self.den += other.den
         self.samples += other.samples
+
+    def save(self, path: Path, meta: dict | None = None) -> None:
+        """The sums (safetensors), so ``finish`` can be rerun with another shrink without a
+        new pass over the heads."""
+        from safetensors.numpy import save_file
+
+        from toporig_cli.core.files import atomic_path
+
+        with atomic_path(Path(path)) as tmp:
+            save_file({"num": self.num, "den": self.den}, str(tmp),
+                      metadata={"format": SUMS_FORMAT, "controls": json.dumps(self.controls),
+                                "samples": str(self.samples), "meta": json.dumps(meta or {})})
+
+    @classmethod
+    def load(cls, path: Path) -> tuple[CorrectionFit, dict]:
+        """(the fit, its meta) from ``save``'s file; tensors and JSON only, never pickle."""
+        from safetensors import SafetensorError, safe_open
+
+        from toporig_cli.errors import WeightsError
+
+        try:
+            with safe_open(str(path), framework="numpy") as f:
+                info = f.metadata() or {}
+                if info.get("format") != SUMS_FORMAT:
+                    raise WeightsError(f"{path}: not the sums of a prior correction fit")
+                num, den = f.get_tensor("num"), f.get_tensor("den")
+                fit = cls(tuple(json.loads(info["controls"])), num.shape[1])
+                fit.samples = int(info["samples"])
+                meta = json.loads(info.get("meta", "{}"))
+        except (SafetensorError, OSError, KeyError, ValueError) as exc:
+            raise WeightsError(f"{path}: cannot load the correction sums ({exc})") from None
+        if num.shape != fit.num.shape or den.shape != fit.den.shape:
+            raise WeightsError(f"{path}: sums of shapes {num.shape} and {den.shape}")
+        fit.num, fit.den = num.astype(np.float64), den.astype(np.float64)
+        return fit, meta
 
     def finish(self, shrink: float = SHRINK, meta: dict | None = None) -> TemplateCorrection:
         """The shrunk mean error (``SHRINK``)."""

@@ -30,9 +30,19 @@ def fit_correction(data: DataDir | Sequence[DataDir], split: str = "train",
                    on_progress: Callable[[int, int, str], None] | None = None
                    ) -> TemplateCorrection:
     """The shrunk mean prior error of the bundled template over ``split``'s samples of one or
-    more built data sets (both streams; the first ``limit`` identities of each), in ``jobs``
-    processes. Builds made with different seeds hold different identities, so several builds
-    add up to a larger training set without rebuilding the first."""
+    more built data sets (``accumulate_errors``, then ``CorrectionFit.finish``)."""
+    fit, meta = accumulate_errors(data, split, limit, jobs, on_progress)
+    return fit.finish(shrink, meta)
+
+
+def accumulate_errors(data: DataDir | Sequence[DataDir], split: str = "train",
+                      limit: int | None = None, jobs: int = 1,
+                      on_progress: Callable[[int, int, str], None] | None = None
+                      ) -> tuple[CorrectionFit, dict]:
+    """The bundled template's prior error summed over ``split``'s samples of one or more built
+    data sets (both streams; the first ``limit`` identities of each), in ``jobs`` processes,
+    and the fit's meta. Builds made with different seeds hold different identities, so several
+    builds add up to a larger training set without rebuilding the first."""
     dirs = [data] if isinstance(data, DataDir) else list(data)
     work = [(d.root, r) for d in dirs for r in split_records(d, split, limit)]
     fit = CorrectionFit(LEARNED, len(bundled_template().vertices))
@@ -57,8 +67,8 @@ def fit_correction(data: DataDir | Sequence[DataDir], split: str = "train",
                     on_progress(done, len(work), chunk[-1][1]["id"])
     identities = sum(len({int(r["identity"]) for root, r in work if root == d.root})
                      for d in dirs)
-    return fit.finish(shrink, {"data": ",".join(str(d.root) for d in dirs), "split": split,
-                               "identities": identities, "template": bundled_template().name})
+    return fit, {"data": ",".join(str(d.root) for d in dirs), "split": split,
+                 "identities": identities, "template": bundled_template().name}
 
 
 def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:
