@@ -22,7 +22,7 @@ def train_cli(
     data: Annotated[Optional[list[Path]], typer.Option(
         "--data", help="Folder made by `toporig data build`. --model correction takes several "
                        "(repeat --data): builds of different seeds add up.",
-        exists=True, file_okay=False)] = None,
+        exists=True, file_okay=False, metavar="DIR")] = None,
     model: Annotated[str, typer.Option(
         help="toporig: learn a residual on top of the correspondence prior (the default rig); "
              "paper: the paper's network, predicting displacements outright; correction: the "
