@@ -177,6 +177,12 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
     res = CliRunner().invoke(app, ["train", "--sums", str(sums), "--data", str(data), "--out",
                                    str(tmp_path / "d"), "--model", "correction"])
     assert isinstance(res.exception, InputError) and "not both" in str(res.exception)
+    (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 40)
+    for bad in (tmp_path / "bad.safetensors", tmp_path / "a" / "prior_correction.safetensors"):
+        res = CliRunner().invoke(app, ["train", "--sums", str(bad), "--out", str(tmp_path / "e"),
+                                       "--model", "correction"])
+        assert isinstance(res.exception, WeightsError) and "\n" not in str(res.exception)
+        assert not (tmp_path / "e").exists()
 
 
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:

@@ -138,15 +138,16 @@ def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float,
     from toporig_cli.train.correction import accumulate_errors
 
     if bool(data) == (sums is not None):
-        raise InputError("--model correction takes --data (one or more) or --sums, not both")
+        raise InputError("--model correction needs --data (one or more) or --sums, not both")
     target = out / FILE
     if target.exists():
         raise InputError(f"{target} exists; remove it or pick another --out")
-    out.mkdir(parents=True, exist_ok=True)
     if sums is not None:
         fit, meta = CorrectionFit.load(sums)
         meta = dict(meta, sums=str(sums))
+        out.mkdir(parents=True, exist_ok=True)
     else:
+        out.mkdir(parents=True, exist_ok=True)
         with progress() as bar:
             task = bar.add_task("prior correction", total=None, info="")
             fit, meta = accumulate_errors([DataDir(d) for d in data], jobs=jobs,
