@@ -150,15 +150,11 @@ def test_train_correction_adds_up_several_builds(tmp_path: Path) -> None:
 def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> None:
     """The sums beside the correction finish again with another --shrink, no pass over the
     heads: the same shrink gives the same correction, a larger one a smaller correction."""
-    import inspect
-
     from typer.testing import CliRunner
 
     from toporig_cli.cli.app import app
-    from toporig_cli.cli.train import train_cli
     from toporig_cli.model.correction import SHRINK, SUMS_FILE
 
-    assert inspect.signature(train_cli).parameters["shrink"].default == SHRINK
     data = write_synthetic_dataset(tmp_path / "data", identities=4)
     res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(tmp_path / "a"),
                                    "--model", "correction"])
@@ -177,6 +173,15 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
     res = CliRunner().invoke(app, ["train", "--sums", str(sums), "--data", str(data), "--out",
                                    str(tmp_path / "d"), "--model", "correction"])
     assert isinstance(res.exception, InputError) and "not both" in str(res.exception)
+    for extra in (["--sums", str(sums)], ["--shrink", "10"]):
+        res = CliRunner().invoke(app, ["train", "--data", str(data), "--out",
+                                       str(tmp_path / "f")] + extra)
+        assert isinstance(res.exception, InputError) and "for --model correction" in str(
+            res.exception)
+    res = CliRunner().invoke(app, ["train", "--data", str(data), "--data", str(data), "--out",
+                                   str(tmp_path / "g"), "--model", "correction"])
+    assert isinstance(res.exception, InputError) and "same identities" in str(res.exception)
+    assert not (tmp_path / "g").exists()
     (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 40)
     for bad in (tmp_path / "bad.safetensors", tmp_path / "a" / "prior_correction.safetensors"):
         res = CliRunner().invoke(app, ["train", "--sums", str(bad), "--out", str(tmp_path / "e"),

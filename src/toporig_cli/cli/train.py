@@ -61,9 +61,9 @@ def train_cli(
     image_meshes: Annotated[int, typer.Option(help="Stage 2: training meshes to render image "
                                                     "pairs for (0: all).", min=0)] = _DEFAULTS.image_meshes,
     jobs: Annotated[int, typer.Option(help="--model correction: worker processes.", min=1)] = 1,
-    shrink: Annotated[float, typer.Option(
+    shrink: Annotated[Optional[float], typer.Option(
         help="--model correction: pseudo-count of zero error added to every template point's "
-             "mean (more: a smaller correction).", min=0.0)] = 300.0,
+             "mean (more: a smaller correction; default 300).", min=0.0)] = None,
     sums: Annotated[Optional[Path], typer.Option(
         help="--model correction: finish from the error sums of an earlier fit "
              "(RUN/correction_sums.safetensors) with another --shrink, instead of a pass "
@@ -109,6 +109,8 @@ def train_cli(
     if len(data) != 1:
         raise InputError(f"--model {model} trains on one --data folder (got {len(data)}); "
                          "only --model correction takes several")
+    if sums is not None or shrink is not None:
+        raise InputError("--sums and --shrink are for --model correction")
     cfg = TrainConfig(data=data[0], out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
                       val_meshes=val_meshes,
@@ -129,13 +131,13 @@ def train_cli(
     console.print(json.dumps(state))
 
 
-def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float,
+def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float | None,
                       sums: Path | None) -> None:
     """--model correction: one pass over the training splits (the prior of every sample), its
     sums kept beside the correction; or, with ``sums``, just the finish."""
     from toporig_cli.data.dataset import DataDir
-    from toporig_cli.model.correction import FILE, SUMS_FILE, CorrectionFit
-    from toporig_cli.train.correction import accumulate_errors
+    from toporig_cli.model.correction import FILE, SHRINK, SUMS_FILE, CorrectionFit
+    from toporig_cli.train.correction import accumulate_errors, check_distinct
 
     if bool(data) == (sums is not None):
         raise InputError("--model correction needs --data (one or more) or --sums, not both")
@@ -147,14 +149,16 @@ def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float,
         meta = dict(meta, sums=str(sums))
         out.mkdir(parents=True, exist_ok=True)
     else:
+        builds = [DataDir(d) for d in data]
+        check_distinct(builds)
         out.mkdir(parents=True, exist_ok=True)
         with progress() as bar:
             task = bar.add_task("prior correction", total=None, info="")
-            fit, meta = accumulate_errors([DataDir(d) for d in data], jobs=jobs,
+            fit, meta = accumulate_errors(builds, jobs=jobs,
                                           on_progress=lambda done, total, info: bar.update(
                                               task, completed=done, total=total, info=info))
         fit.save(out / SUMS_FILE, meta)
-    corr = fit.finish(shrink, meta)
+    corr = fit.finish(SHRINK if shrink is None else shrink, meta)
     corr.save(target)
     console.print(f"{target}: {corr.meta['samples']} samples, "
                   f"{corr.meta['identities']} identities, shrink {corr.meta['shrink']:g}")

@@ -48,7 +48,8 @@ class Head:
         name: for messages.
         rig_inputs: the welded mesh and ``LandmarkSet`` the rig works from, when the head was
             read from a file (``eval --heads``): ``toporig`` then holds the eyes as ``rig`` does
-            (``rig.lid_follow.hold_eyes``).
+            (``rig.lid_follow.hold_eyes``). The blinks' eyeball recess (``blink_recess``)
+            moves only the eyes, which no score reads, so it is left out.
     """
 
     vertices: np.ndarray

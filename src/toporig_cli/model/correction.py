@@ -186,7 +186,10 @@ class CorrectionFit:
                 if info.get("format") != SUMS_FORMAT:
                     raise WeightsError(f"{path}: not the sums of a prior correction fit")
                 num, den = f.get_tensor("num"), f.get_tensor("den")
-                fit = cls(tuple(json.loads(info["controls"])), num.shape[1])
+                controls = json.loads(info["controls"])
+                if num.ndim != 3 or not isinstance(controls, list):
+                    raise ValueError(f"sums of shape {num.shape}")
+                fit = cls(tuple(str(c) for c in controls), num.shape[1])
                 fit.samples = int(info["samples"])
                 meta = json.loads(info.get("meta", "{}"))
         except (SafetensorError, OSError, KeyError, ValueError) as exc:

@@ -10,8 +10,9 @@ vertex, and the margin tucked against the eyeball at neutral where no lid skin c
 shut, ends outside the eye's ray-cast surface, the push spread smoothly over the lid, so no
 cornea bulge shows through a hole in it. A morph target moves the lid along a straight line,
 which cuts through the round eye halfway down; so a blink also draws its eye back along the
-eye's axis, rigidly, by as little as keeps the lid outside the eye at every weight
-(``blink_recess``), as a real globe retracts a millimetre or two when the lids close.
+eye's axis, rigidly, by about as little as takes the lid out of the eye at the in-between
+weights (``blink_recess``; at most ``RECESS_MAX``), as a real globe retracts a millimetre or
+two when the lids close.
 
 The eye's surface in a direction w from its centre is the largest distance among the eye's
 points (its welded layers and added parts) whose directions are nearest w (``SURFACE_K``), so
@@ -210,7 +211,8 @@ def blink_recesses(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[
 def blink_recess(delta: np.ndarray, eye: Eye, vertices: np.ndarray, faces: np.ndarray,
                  still_ids: np.ndarray) -> np.ndarray:
     """(3,) how far a blink's still eye is drawn back at full weight, so its lid's straight
-    path (``delta`` (V, 3)) stays outside it at ``RECESS_WEIGHTS``: a lid vertex outside the
+    path (``delta`` (V, 3)) goes (all but ``RECESS_SLACK`` of the way, within ``RECESS_MAX``)
+    no deeper into it than allowed at ``RECESS_WEIGHTS``: a lid vertex outside the
     eye at neutral must stay outside; a margin tucked inside that the shut lid leaves uncovered
     (``_exposed``) may be no deeper than its neutral depth shrunk linearly to zero at the shut
     weight (a lining the shut lid covers does not count). Only lid in front of the eye's

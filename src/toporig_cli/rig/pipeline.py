@@ -20,8 +20,8 @@ Stages (each timed into ``RigResult.timings``):
    untrained). ``--model paper`` runs the paper's network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
    network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
-   eyeball (``rig.lid_follow.hold_eyes``), and a blink draws its eyeball back rigidly by as
-   little as keeps the lid's straight path outside it at every weight
+   eyeball (``rig.lid_follow.hold_eyes``), and a blink draws its eyeball back rigidly by about
+   as little as takes the lid's straight path out of it at the in-between weights
    (``rig.lid_follow.blink_recess``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball

@@ -44,6 +44,7 @@ def accumulate_errors(data: DataDir | Sequence[DataDir], split: str = "train",
     and the fit's meta. Builds made with different seeds hold different identities, so several
     builds add up to a larger training set without rebuilding the first."""
     dirs = [data] if isinstance(data, DataDir) else list(data)
+    check_distinct(dirs)
     work = [(d.root, r) for d in dirs for r in split_records(d, split, limit)]
     fit = CorrectionFit(LEARNED, len(bundled_template().vertices))
     done = 0
@@ -69,6 +70,19 @@ def accumulate_errors(data: DataDir | Sequence[DataDir], split: str = "train",
                      for d in dirs)
     return fit, {"data": ",".join(str(d.root) for d in dirs), "split": split,
                  "identities": identities, "template": bundled_template().name}
+
+
+def check_distinct(dirs: Sequence[DataDir]) -> None:
+    """Refuse a build given twice, or two builds of one seed (the same identities twice)."""
+    from toporig_cli.errors import InputError
+
+    roots = [d.root.resolve() for d in dirs]
+    seeds = [d.manifest.get("settings", {}).get("seed") for d in dirs]
+    for i in range(len(dirs)):
+        for j in range(i):
+            if roots[i] == roots[j] or (seeds[i] is not None and seeds[i] == seeds[j]):
+                raise InputError(f"{dirs[i].root} and {dirs[j].root} hold the same identities "
+                                 f"(seed {seeds[i]}): give each build once, with its own seed")
 
 
 def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:
