@@ -168,3 +168,28 @@ def test_fit_and_transfer_rejects_bad_input(ict) -> None:
     with pytest.raises(InputError):
         fit_and_transfer(np.zeros((5, 3)), np.zeros((1, 3), int), np.zeros((5, 3)), ict,
                            template_anchors=TemplateAnchors.from_vertices(ict.landmarks68))
+
+
+def test_fit_and_transfer_with_almost_no_opening_border(ict) -> None:
+    """An eyeless sculpt whose remeshed mouth leaves only a border sample or two near the seams
+    (it crashed: the border match asked for 4 neighbours) still gets a transfer that moves."""
+    pytest.importorskip("mediapipe")
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from detection_cases import CLASSES, CaseMaker
+    from toporig_cli.data.anchors import ict_landmark_anchors
+    from toporig_cli.data.remesh import RemeshSpec, remesh
+    from toporig_cli.landmarks import detect_landmarks
+
+    anchors = ict_landmark_anchors(ict)
+    case = CaseMaker(ict, anchors).make(
+        "eyeless", 2001, np.random.default_rng([2001, 0, CLASSES.index("eyeless")]), 0)
+    v, f = remesh(case.vertices, case.faces, RemeshSpec("isotropic", 13084))
+    lm = detect_landmarks(v, f, up=np.array([0.0, 1.0, 0.0]),
+                          forward=np.array([0.0, 0.0, 1.0])).points
+    res = fit_and_transfer(v, f, lm, ict, template_anchors=anchors)
+    moves = np.linalg.norm(res.deltas, axis=2).max(1)
+    for name in ("jawOpen", "eyeBlink_L", "mouthSmile_R"):
+        assert moves[controls.LEARNED.index(name)] > 0.1  # cm

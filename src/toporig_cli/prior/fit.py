@@ -270,7 +270,9 @@ def fit_template(template: np.ndarray, tri: np.ndarray, anchors: TemplateAnchors
             for c in range(3):
                 rhs[:, c] += config.w_rev * np.bincount(i[rok], rp[rok, c], minlength=n)
         if btree is not None:
-            bd, bj = btree.query(v[tb], k=4)
+            kk = min(4, len(bpts))  # a nearly closed mouth leaves a sample or two
+            bd, bj = btree.query(v[tb], k=kk)
+            bd, bj = bd.reshape(len(tb), kk), bj.reshape(len(tb), kk)
             bok = np.einsum("bkc,bc->bk", bnrm[bj], vn[tb]) > config.min_dot
             bok &= bd <= config.boundary_max_dist
             first = np.argmax(bok, axis=1)
