@@ -81,6 +81,27 @@ def test_zero_fraction_is_one(tiny):
     assert summ["methods"]["zero"]["all"][MASK_KEYS[0]]["pairs"] == 2 * 45
 
 
+class _Broken(ZeroMethod):
+    """A method with a bug: every prediction raises."""
+
+    name = "broken"
+
+    def predict(self, head: Head, controls: tuple[str, ...]) -> np.ndarray:
+        raise ValueError("index 2 is out of bounds")
+
+
+def test_a_method_that_crashes_is_recorded_and_the_run_goes_on(tiny, monkeypatch):
+    data, _ = tiny
+    monkeypatch.delenv("TOPORIG_DEBUG", raising=False)
+    run = evaluate_data(DataDir(data), [_Broken(), ZeroMethod()], "test", map_samples=0)
+    assert run.failures and all(m == "broken" and msg == "internal error: ValueError: index 2 "
+                                "is out of bounds" for m, _, msg in run.failures)
+    assert {r.method for r in run.records} == {"zero"}
+    monkeypatch.setenv("TOPORIG_DEBUG", "1")
+    with pytest.raises(ValueError):
+        evaluate_data(DataDir(data), [_Broken()], "test", map_samples=0)
+
+
 def test_eval_cli_writes_reports(tiny, tmp_path):
     data, weights = tiny
     out = tmp_path / "out"

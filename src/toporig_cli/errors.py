@@ -1,5 +1,7 @@
 """Typed errors. Library code raises these; only `cli/app.py` turns them into exit codes."""
 
+import os
+
 
 class ToporigError(Exception):
     """Base of every error the CLI reports as one clear line."""
@@ -57,3 +59,12 @@ class Interrupted(BaseException):
         self.signum = signum
         self.exit_code = 128 + signum
         super().__init__(f"interrupted by {signal.Signals(signum).name}")
+
+
+def internal_error(exc: Exception) -> str:
+    """The one line a batch (``rig`` over a folder, ``eval``) records for an unexpected error in
+    one item before going on to the next; with ``TOPORIG_DEBUG`` set it re-raises instead, for
+    the traceback."""
+    if os.environ.get("TOPORIG_DEBUG"):
+        raise exc
+    return f"internal error: {type(exc).__name__}: {exc}"

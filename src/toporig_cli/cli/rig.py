@@ -13,7 +13,7 @@ from rich.markup import escape
 
 from toporig_cli.cli.app import app
 from toporig_cli.cli.common import check_output, console, console_err, set_verbose, worker_signals
-from toporig_cli.errors import InputError, ToporigError
+from toporig_cli.errors import InputError, ToporigError, internal_error
 
 OUT_SUFFIX = "_rigged.glb"
 
@@ -128,8 +128,7 @@ def _run_one(job: tuple) -> dict:
     except ToporigError as exc:
         return {"input": src, "output": out, "ok": False, "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - one broken asset must not stop the batch
-        return {"input": src, "output": out, "ok": False,
-                "error": f"internal error: {type(exc).__name__}: {exc}"}
+        return {"input": src, "output": out, "ok": False, "error": internal_error(exc)}
 
 
 @app.command("rig")

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from toporig_cli import controls as ctl
-from toporig_cli.errors import ToporigError
+from toporig_cli.errors import ToporigError, internal_error
 from toporig_cli.eval.baselines import Head, Method
 from toporig_cli.eval.check import CheckReport, LoadedRig, check_rig
 
@@ -106,8 +106,8 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
                on_target: Callable[[str], None] | None = None) -> HeadScore:
     """Rig one head with every method and check each rig's 45 learned targets.
 
-    A method raising ``ToporigError`` is recorded in ``failures``; the head's own errors (file,
-    landmarks, no face for the classifier) propagate. ``on_target(info)`` is called once per
+    A method that raises is recorded in ``failures`` (``errors.internal_error`` for a bug); the
+    head's own errors (file, landmarks, no face for the classifier) propagate. ``on_target(info)`` is called once per
     control per method (failed methods included) for progress.
     """
     head, neutral = load_head(path, up, forward)
@@ -117,8 +117,9 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
         t0 = time.perf_counter()
         try:
             deltas = np.asarray(m.predict(head, ctl.LEARNED), np.float64)  # (C, V, 3)
-        except ToporigError as exc:
-            res.failures[m.name] = str(exc)
+        except Exception as exc:  # noqa: BLE001 - one method's bug must not lose the batch
+            res.failures[m.name] = str(exc) if isinstance(exc, ToporigError) \
+                else internal_error(exc)
             if on_target is not None:
                 for _ in names:
                     on_target(f"{m.name} failed")
@@ -134,13 +135,14 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
 def evaluate_heads(paths: Sequence[Path], methods: Sequence[Method],
                    up: np.ndarray | None = None, forward: np.ndarray | None = None,
                    on_progress: Callable[[int, int, str], None] | None = None) -> HeadsRun:
-    """``score_head`` on every head; a head that cannot be scored is recorded in its
-    ``error`` (re-raised when no head could be scored). ``on_progress(done, total, info)``
-    counts checked controls over heads x methods x 45."""
+    """``score_head`` on every head; a head that cannot be scored (or a method that fails on
+    it) is recorded, as one line, and the batch goes on; the first error is re-raised when no
+    head could be scored. ``on_progress(done, total, info)`` counts checked controls over heads
+    x methods x 45."""
     total = len(paths) * len(methods) * len(ctl.LEARNED)
     done = 0
     heads: list[HeadScore] = []
-    first: ToporigError | None = None
+    first: Exception | None = None
 
     def tick(info: str) -> None:
         nonlocal done
@@ -153,9 +155,10 @@ def evaluate_heads(paths: Sequence[Path], methods: Sequence[Method],
         try:
             heads.append(score_head(Path(path), methods, up, forward,
                                     lambda info, p=Path(path).name: tick(f"{p}: {info}")))
-        except ToporigError as exc:
+        except Exception as exc:  # noqa: BLE001 - one head's bug must not lose the batch
             first = first or exc
-            heads.append(HeadScore(str(path), error=str(exc)))
+            heads.append(HeadScore(str(path), error=str(exc) if isinstance(exc, ToporigError)
+                                   else internal_error(exc)))
             done = start + len(methods) * len(ctl.LEARNED)
             if on_progress is not None:
                 on_progress(done, total, f"{Path(path).name} failed")

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toporig_cli.data.dataset import DataDir, Sample
-from toporig_cli.errors import DataError, ToporigError
+from toporig_cli.errors import DataError, ToporigError, internal_error
 from toporig_cli.eval.baselines import Head, Method
 from toporig_cli.eval.metrics import (MASK_MM, MOVING_MASK_MM, PairError, folded_or_torn,
                                       fraction_of, pair_errors, summarize, vertex_error_mm)
@@ -162,8 +162,9 @@ def evaluate_data(data: DataDir, methods: list[Method], split: str = "test",
             t0 = time.perf_counter()
             try:
                 pred = m.predict(head, controls)
-            except ToporigError as exc:
-                run.failures.append((m.name, sample.id, str(exc)))
+            except Exception as exc:  # noqa: BLE001 - one method's bug must not lose the run
+                run.failures.append((m.name, sample.id, str(exc) if isinstance(exc, ToporigError)
+                                     else internal_error(exc)))
                 pred = None
             dt = time.perf_counter() - t0
             done += 1
