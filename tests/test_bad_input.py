@@ -651,3 +651,36 @@ def test_ply_body_longer_than_its_header(tmp_path):
     _raises(MeshFormatError, "more than its header declares", p)
     p.write_bytes(data + b"\n")  # a trailing newline is no disagreement
     assert load_asset(p).num_triangles
+
+
+# --- a head too big for this machine ----------------------------------------------------
+
+def test_head_too_big_for_memory_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
+    """Refused before any work, rather than killed by the system halfway with no message."""
+    from toporig_cli.core import memory
+
+    monkeypatch.delenv(memory.SKIP_ENV, raising=False)
+    monkeypatch.setattr(memory, "available_bytes", lambda: 200 * 1024**2)
+    head = Path(__file__).resolve().parents[1] / "examples" / "head.glb"
+    out = tmp_path / "rigged.glb"
+    code, _, err = _main(["rig", str(head), "-o", str(out)], capsys, monkeypatch)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert code == InputError.exit_code and "Traceback" not in err
+    assert len(lines) == 1 and "head.glb" in lines[0] and "GiB to rig" in lines[0], err
+    assert "decimate" in lines[0] and len(lines[0]) < 200
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_rig_memory_estimate_covers_the_measured_peaks(monkeypatch):
+    from toporig_cli.core import memory
+
+    gib = 1024**3
+    for vertices, measured in ((52_502, 0.84 * gib), (211_000, 1.85 * gib),
+                               (844_000, 5.33 * gib)):
+        assert measured <= memory.rig_peak_bytes(vertices) <= 1.25 * measured
+    monkeypatch.delenv(memory.SKIP_ENV, raising=False)
+    with pytest.raises(InputError, match="set TOPORIG_SKIP_MEMORY_CHECK=1"):
+        memory.check_rig_memory(10**6, "scan.ply", available=gib)
+    memory.check_rig_memory(10**5, "scan.ply", available=2 * gib)
+    monkeypatch.setenv(memory.SKIP_ENV, "1")
+    memory.check_rig_memory(10**6, "scan.ply", available=gib)

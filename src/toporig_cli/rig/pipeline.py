@@ -51,6 +51,7 @@ import numpy as np
 
 from toporig_cli.controls import ARKIT_NAMES, GAZE, ICT_NAMES, LEARNED, arkit_sources
 from toporig_cli.core.asset import Asset
+from toporig_cli.core.memory import check_rig_memory
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import InputError, LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
@@ -182,6 +183,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     names, sources = output_plan(opts)
     with timer("weld"):
         mesh = welded if welded is not None else weld(asset)
+    check_rig_memory(len(mesh.vertices), asset.path.name)
     with timer("landmarks"):
         if landmarks is not None:
             lm = landmarks
