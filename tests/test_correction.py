@@ -84,7 +84,11 @@ def test_bundled_correction_fits_the_bundled_template() -> None:
 
 
 def test_correction_file_roundtrip_and_rejects_other_files(tmp_path: Path) -> None:
-    corr = TemplateCorrection(np.full((2, 4, 3), 0.25, np.float32), CONTROLS, {"samples": 3})
+    # distinct values in a strided view (what a per-vertex smoothing returns): safetensors
+    # writes raw buffers, so a view saved as it is would come back scrambled
+    deltas = np.moveaxis(np.arange(24, dtype=np.float32).reshape(4, 2, 3) / 8, 0, 1)
+    assert not deltas.flags["C_CONTIGUOUS"]
+    corr = TemplateCorrection(deltas, CONTROLS, {"samples": 3})
     corr.save(tmp_path / "c.safetensors")
     back = load_correction(tmp_path / "c.safetensors")
     assert back.controls == CONTROLS and back.meta == {"samples": 3}

@@ -69,7 +69,8 @@ class TemplateCorrection:
         from toporig_cli.core.files import atomic_path
 
         with atomic_path(Path(path)) as tmp:
-            save_file({"deltas": self.deltas.astype(np.float16)}, str(tmp),
+            # safetensors writes the raw buffer: a strided view would come back scrambled
+            save_file({"deltas": np.ascontiguousarray(self.deltas, np.float16)}, str(tmp),
                       metadata={"format": FORMAT, "controls": json.dumps(self.controls),
                                 "meta": json.dumps(self.meta)})
 
@@ -169,7 +170,8 @@ class CorrectionFit:
         from toporig_cli.core.files import atomic_path
 
         with atomic_path(Path(path)) as tmp:
-            save_file({"num": self.num, "den": self.den}, str(tmp),
+            save_file({"num": np.ascontiguousarray(self.num), "den": np.ascontiguousarray(self.den)},
+                      str(tmp),
                       metadata={"format": SUMS_FORMAT, "controls": json.dumps(self.controls),
                                 "samples": str(self.samples), "meta": json.dumps(meta or {})})
 
