@@ -61,19 +61,35 @@ def torn_faces(vertices: np.ndarray, faces: np.ndarray, delta: np.ndarray,
 
 def _tear_test(vertices: np.ndarray, faces: np.ndarray, stretch: float):
     """``torn_faces`` as a function of the delta alone, the neutral's normals and edge lengths
-    computed once."""
+    computed once.
+
+    Only faces that could fold or tear are tested. A corner moving at most ``m`` changes an
+    edge by at most 2m and the normal ``n0 = e1 x e2`` by at most 2m(|e1| + |e2|) + 4m^2, so a
+    face whose largest corner motion keeps 2m within (stretch - 1) x its shortest edge and that
+    normal change below |n0| can do neither (most of a head, for most controls)."""
     v0 = np.asarray(vertices, np.float64)
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
-    n0 = np.cross(v0[b] - v0[a], v0[c] - v0[a])
+    e1, e2 = v0[b] - v0[a], v0[c] - v0[a]
+    n0 = np.cross(e1, e2)
     edges = ((a, b), (b, c), (c, a))
-    limits = [stretch * np.maximum(np.linalg.norm(v0[p] - v0[q], axis=1), 1e-12)
-              for p, q in edges]
+    lengths = [np.linalg.norm(v0[p] - v0[q], axis=1) for p, q in edges]
+    limits = [stretch * np.maximum(length, 1e-12) for length in lengths]
+    slack = 1.0 - 1e-6  # the bounds are exact; keep clear of rounding
+    stretch_room = (stretch - 1.0) * np.minimum.reduce(lengths) * slack
+    area2 = np.linalg.norm(n0, axis=1) * slack
+    spans = np.linalg.norm(e1, axis=1) + np.linalg.norm(e2, axis=1)
 
     def torn(delta: np.ndarray) -> np.ndarray:
-        v1 = v0 + delta
-        bad = np.einsum("fc,fc->f", n0, np.cross(v1[b] - v1[a], v1[c] - v1[a])) < 0
-        for (p, q), limit in zip(edges, limits):
-            bad |= np.linalg.norm(v1[p] - v1[q], axis=1) > limit
+        move = np.linalg.norm(delta, axis=1)[faces].max(1)
+        maybe = np.flatnonzero((2 * move > stretch_room)
+                               | (2 * move * spans + 4 * move * move >= area2))
+        f = faces[maybe]
+        v1 = {i: v0[f[:, i]] + delta[f[:, i]] for i in range(3)}
+        bad = np.zeros(len(faces), bool)
+        hit = np.einsum("fc,fc->f", n0[maybe], np.cross(v1[1] - v1[0], v1[2] - v1[0])) < 0
+        for (i, j), limit in zip(((0, 1), (1, 2), (2, 0)), limits):
+            hit |= np.linalg.norm(v1[i] - v1[j], axis=1) > limit[maybe]
+        bad[maybe] = hit
         return bad
 
     return torn
