@@ -4,7 +4,7 @@ work starts, instead of being killed by the operating system halfway with no mes
 A rig holds every control's deltas at full resolution several times over (prior, correction,
 eyes, export), so its peak grows with the welded vertex count. Measured (``bench_rig.py`` and
 ``/usr/bin/time`` on ``toporig rig``): 0.84 GiB at 52k vertices, 1.85 GiB at 211k, 5.33 GiB at
-844k (a 1.7M-face scan, 135 s on 2 cores).
+844k (a 1.7M-face scan, 115 s on 2 cores).
 """
 
 from __future__ import annotations
