@@ -107,8 +107,9 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
     """Rig one head with every method and check each rig's 45 learned targets.
 
     A method that raises is recorded in ``failures`` (``errors.internal_error`` for a bug); the
-    head's own errors (file, landmarks, no face for the classifier) propagate. ``on_target(info)`` is called once per
-    control per method (failed methods included) for progress.
+    head's own errors (file, landmarks, no face for the classifier) propagate.
+    ``on_target(info)`` is called once per control per method (failed methods included) for
+    progress.
     """
     head, neutral = load_head(path, up, forward)
     res = HeadScore(str(path))

@@ -84,11 +84,12 @@ def _tear_test(vertices: np.ndarray, faces: np.ndarray, stretch: float):
         maybe = np.flatnonzero((2 * move > stretch_room)
                                | (2 * move * spans + 4 * move * move >= area2))
         f = faces[maybe]
-        v1 = {i: v0[f[:, i]] + delta[f[:, i]] for i in range(3)}
-        bad = np.zeros(len(faces), bool)
-        hit = np.einsum("fc,fc->f", n0[maybe], np.cross(v1[1] - v1[0], v1[2] - v1[0])) < 0
+        v1 = v0[f] + delta[f]  # (n, corner, 3)
+        hit = np.einsum("fc,fc->f", n0[maybe],
+                        np.cross(v1[:, 1] - v1[:, 0], v1[:, 2] - v1[:, 0])) < 0
         for (i, j), limit in zip(((0, 1), (1, 2), (2, 0)), limits):
-            hit |= np.linalg.norm(v1[i] - v1[j], axis=1) > limit[maybe]
+            hit |= np.linalg.norm(v1[:, i] - v1[:, j], axis=1) > limit[maybe]
+        bad = np.zeros(len(faces), bool)
         bad[maybe] = hit
         return bad
 
