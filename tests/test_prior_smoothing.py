@@ -63,3 +63,52 @@ def test_smooth_folds_does_not_average_across_a_seam() -> None:
                        np.zeros(len(v), bool), passes=2, rings=1, stretch=2.0)[0]
     assert np.array_equal(out[label == 1], d[label == 1].astype(np.float32))
     assert abs(out[jump, 0]) < 2.5
+
+
+def _every_face_torn(vertices: np.ndarray, faces: np.ndarray, delta: np.ndarray,
+                     stretch: float) -> np.ndarray:
+    """The fold/tear rule on every face, no shortcut: the reference ``torn_faces`` must equal."""
+    v0 = np.asarray(vertices, np.float64)
+    v1 = v0 + delta
+    a, b, c = faces.T
+    n0 = np.cross(v0[b] - v0[a], v0[c] - v0[a])
+    bad = np.einsum("fc,fc->f", n0, np.cross(v1[b] - v1[a], v1[c] - v1[a])) < 0
+    for p, q in ((a, b), (b, c), (c, a)):
+        limit = stretch * np.maximum(np.linalg.norm(v0[p] - v0[q], axis=1), 1e-12)
+        bad |= np.linalg.norm(v1[p] - v1[q], axis=1) > limit
+    return bad
+
+
+def test_torn_faces_equals_testing_every_face() -> None:
+    """The prefilter skips only faces that cannot fold or tear, rounding included: random
+    motion of every size; slivers far from the origin pinched to just inside the exact bound
+    (middle corner down, ends up), where rounding of the full test decides; micro-edges
+    stretched to the limit; zero-length edges; NaN and inf."""
+    rng = np.random.default_rng(3)
+    n = 4000
+    v = rng.uniform(-1, 1, (3 * n, 3))
+    faces = np.arange(3 * n).reshape(n, 3)
+    q = n // 4
+    sliver, micro = faces[:q], faces[q:2 * q]
+    along, across = np.linalg.qr(rng.normal(size=(q, 3, 2)))[0].transpose(2, 0, 1)
+    base = rng.uniform(100, 200, (q, 3))
+    height = rng.uniform(1e-8, 3e-8, q)[:, None]
+    v[sliver[:, 1]] = base
+    v[sliver[:, 2]] = base + along
+    v[sliver[:, 0]] = base + 0.5 * along + height * across
+    v[micro[:, 1]] = v[micro[:, 0]] + rng.normal(size=(q, 3)) * 1e-11
+    v[faces[2 * q:2 * q + 50, 1]] = v[faces[2 * q:2 * q + 50, 0]]
+    for stretch in (1.5, 2.0, 3.0):
+        for scale in (1e-13, 1e-11, 1e-9, 1e-6, 1e-3, 0.1, 1.0):
+            delta = rng.normal(size=v.shape) * scale
+            pinch = 0.5 * height * (1.0 - rng.uniform(1e-6, 2e-6, (q, 1))) * across
+            delta[sliver[:, 0]] = -pinch
+            delta[sliver[:, 1]] = delta[sliver[:, 2]] = pinch
+            delta[micro[:, 1]] = (v[micro[:, 1]] - v[micro[:, 0]]) * (stretch - 1.0) \
+                * rng.uniform(0.999, 1.0, (q, 1))
+            delta[:5] = np.nan
+            delta[5:8] = np.inf
+            for d in (delta, delta.astype(np.float32)):
+                with np.errstate(invalid="ignore"):  # inf - inf on the inf corners
+                    np.testing.assert_array_equal(torn_faces(v, faces, d, stretch),
+                                                  _every_face_torn(v, faces, d, stretch))

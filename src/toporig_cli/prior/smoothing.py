@@ -66,7 +66,9 @@ def _tear_test(vertices: np.ndarray, faces: np.ndarray, stretch: float):
     Only faces that could fold or tear are tested. A corner moving at most ``m`` changes an
     edge by at most 2m and the normal ``n0 = e1 x e2`` by at most 2m(|e1| + |e2|) + 4m^2, so a
     face whose largest corner motion keeps 2m within (stretch - 1) x its shortest edge and that
-    normal change below |n0| can do neither (most of a head, for most controls)."""
+    normal change below |n0| can do neither (most of a head, for most controls). ``m`` is taken
+    a few rounding units of the coordinates larger, since the full test adds the delta to the
+    positions in floating point: a sliver far from the origin is tested, not skipped."""
     v0 = np.asarray(vertices, np.float64)
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
     e1, e2 = v0[b] - v0[a], v0[c] - v0[a]
@@ -74,13 +76,20 @@ def _tear_test(vertices: np.ndarray, faces: np.ndarray, stretch: float):
     edges = ((a, b), (b, c), (c, a))
     lengths = [np.linalg.norm(v0[p] - v0[q], axis=1) for p, q in edges]
     limits = [stretch * np.maximum(length, 1e-12) for length in lengths]
-    slack = 1.0 - 1e-6  # the bounds are exact; keep clear of rounding
+    slack = 1.0 - 1e-6  # relative rounding of the products
     stretch_room = (stretch - 1.0) * np.minimum.reduce(lengths) * slack
     area2 = np.linalg.norm(n0, axis=1) * slack
     spans = np.linalg.norm(e1, axis=1) + np.linalg.norm(e2, axis=1)
+    eps = np.finfo(np.float64).eps
+    area2 -= 8 * eps * spans * spans  # the cross product rounds relative to its edges
+    extent = float(np.abs(v0).max()) if len(v0) else 0.0
 
     def torn(delta: np.ndarray) -> np.ndarray:
-        move = np.linalg.norm(delta, axis=1)[faces].max(1)
+        delta = np.asarray(delta, np.float64)  # as the full test adds it (float32 upcast)
+        speed = np.linalg.norm(delta, axis=1)
+        # absolute rounding of v0 + delta and of its differences, per coordinate
+        ulps = 16 * eps * (extent + float(np.nanmax(speed, initial=0.0)))
+        move = speed[faces].max(1) + ulps
         maybe = np.flatnonzero((2 * move > stretch_room)
                                | (2 * move * spans + 4 * move * move >= area2))
         f = faces[maybe]
