@@ -53,3 +53,23 @@ def test_one_mode_only(tmp_path):
     assert "\n" not in message
     res = CliRunner().invoke(app, ["eval"])
     assert isinstance(res.exception, InputError)
+
+
+def test_a_method_that_crashes_is_one_line_and_the_heads_go_on(monkeypatch):
+    from toporig_cli.eval.baselines import ZeroMethod
+    from toporig_cli.eval.heads import evaluate_heads
+
+    class Broken(ZeroMethod):
+        name = "broken"
+
+        def predict(self, head, controls):
+            raise IndexError("index 2 is out of bounds for axis 0 with size 2")
+
+    monkeypatch.delenv("TOPORIG_DEBUG", raising=False)
+    run = evaluate_heads([EXAMPLES / "head.glb", EXAMPLES / "missing.glb"],
+                         [Broken(), ZeroMethod()])
+    good, missing = run.heads
+    assert good.failures == {"broken": "internal error: IndexError: index 2 is out of bounds "
+                                       "for axis 0 with size 2"}
+    assert set(good.reports) == {"zero"}
+    assert missing.error and "\n" not in missing.error and not missing.reports

@@ -61,10 +61,12 @@ class Interrupted(BaseException):
         super().__init__(f"interrupted by {signal.Signals(signum).name}")
 
 
-def internal_error(exc: Exception) -> str:
-    """The one line a batch (``rig`` over a folder, ``eval``) records for an unexpected error in
-    one item before going on to the next; with ``TOPORIG_DEBUG`` set it re-raises instead, for
-    the traceback."""
+def batch_error(exc: Exception) -> str:
+    """The one line a batch (``rig`` over a folder, ``eval``) records for an item that failed
+    before going on to the next: a ``ToporigError``'s message, or "internal error: ..." for a
+    bug (with ``TOPORIG_DEBUG`` set a bug re-raises instead, for the traceback)."""
+    if isinstance(exc, ToporigError):
+        return str(exc)
     if os.environ.get("TOPORIG_DEBUG"):
         raise exc
     return f"internal error: {type(exc).__name__}: {exc}"

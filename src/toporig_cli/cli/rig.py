@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import os
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -13,7 +14,7 @@ from rich.markup import escape
 
 from toporig_cli.cli.app import app
 from toporig_cli.cli.common import check_output, console, console_err, set_verbose, worker_signals
-from toporig_cli.errors import InputError, ToporigError, internal_error
+from toporig_cli.errors import InputError, ToporigError, batch_error
 
 OUT_SUFFIX = "_rigged.glb"
 
@@ -125,10 +126,8 @@ def _run_one(job: tuple) -> dict:
                 "error": None, "faces": run.faces, "seconds": run.timings.get("total", 0.0),
                 "errors": None if run.validator is None else run.validator["errors"],
                 "info": run.info, "timings": run.timings}
-    except ToporigError as exc:
-        return {"input": src, "output": out, "ok": False, "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - one broken asset must not stop the batch
-        return {"input": src, "output": out, "ok": False, "error": internal_error(exc)}
+        return {"input": src, "output": out, "ok": False, "error": batch_error(exc)}
 
 
 @app.command("rig")
@@ -288,6 +287,7 @@ def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opt
             results.append({"input": str(src), "output": str(out), "ok": False,
                             "error": str(exc)})
     jobs = max(1, min(jobs, len(todo) or 1))
+    todo = [(src, out, replace(o, jobs=jobs), *rest) for src, out, o, *rest in todo]
     threads = max(1, (os.cpu_count() or 1) // jobs)
     init = (str(weights) if weights else None, dev, threads, verbose, opts.model)
     if jobs == 1:

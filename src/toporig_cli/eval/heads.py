@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from toporig_cli import controls as ctl
-from toporig_cli.errors import ToporigError, internal_error
+from toporig_cli.errors import batch_error
 from toporig_cli.eval.baselines import Head, Method
 from toporig_cli.eval.check import CheckReport, LoadedRig, check_rig
 
@@ -106,7 +106,7 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
                on_target: Callable[[str], None] | None = None) -> HeadScore:
     """Rig one head with every method and check each rig's 45 learned targets.
 
-    A method that raises is recorded in ``failures`` (``errors.internal_error`` for a bug); the
+    A method that raises is recorded in ``failures`` (``errors.batch_error``); the
     head's own errors (file, landmarks, no face for the classifier) propagate.
     ``on_target(info)`` is called once per control per method (failed methods included) for
     progress.
@@ -119,8 +119,7 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
         try:
             deltas = np.asarray(m.predict(head, ctl.LEARNED), np.float64)  # (C, V, 3)
         except Exception as exc:  # noqa: BLE001 - one method's bug must not lose the batch
-            res.failures[m.name] = str(exc) if isinstance(exc, ToporigError) \
-                else internal_error(exc)
+            res.failures[m.name] = batch_error(exc)
             if on_target is not None:
                 for _ in names:
                     on_target(f"{m.name} failed")
@@ -158,8 +157,7 @@ def evaluate_heads(paths: Sequence[Path], methods: Sequence[Method],
                                     lambda info, p=Path(path).name: tick(f"{p}: {info}")))
         except Exception as exc:  # noqa: BLE001 - one head's bug must not lose the batch
             first = first or exc
-            heads.append(HeadScore(str(path), error=str(exc) if isinstance(exc, ToporigError)
-                                   else internal_error(exc)))
+            heads.append(HeadScore(str(path), error=batch_error(exc)))
             done = start + len(methods) * len(ctl.LEARNED)
             if on_progress is not None:
                 on_progress(done, total, f"{Path(path).name} failed")

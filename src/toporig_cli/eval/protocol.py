@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toporig_cli.data.dataset import DataDir, Sample
-from toporig_cli.errors import DataError, ToporigError, internal_error
+from toporig_cli.errors import DataError, batch_error
 from toporig_cli.eval.baselines import Head, Method
 from toporig_cli.eval.metrics import (MASK_MM, MOVING_MASK_MM, PairError, folded_or_torn,
                                       fraction_of, pair_errors, summarize, vertex_error_mm)
@@ -132,8 +132,8 @@ def evaluate_data(data: DataDir, methods: list[Method], split: str = "test",
                   on_progress: Callable[[int, int, str], None] | None = None) -> EvalRun:
     """Run every method on every sample of the split's first ``limit`` identities.
 
-    A method that raises a ``ToporigError`` on a sample is recorded in ``failures`` and scored
-    without that sample (its fractions of zero use the same pairs, see ``summary``).
+    A method that raises on a sample is recorded in ``failures`` (``errors.batch_error``: its
+    message, or "internal error: ..." for a bug) and scored without that sample (its fractions of zero use the same pairs, see ``summary``).
     """
     records_in = split_records(data, split, limit)
     controls = data.controls
@@ -163,8 +163,7 @@ def evaluate_data(data: DataDir, methods: list[Method], split: str = "test",
             try:
                 pred = m.predict(head, controls)
             except Exception as exc:  # noqa: BLE001 - one method's bug must not lose the run
-                run.failures.append((m.name, sample.id, str(exc) if isinstance(exc, ToporigError)
-                                     else internal_error(exc)))
+                run.failures.append((m.name, sample.id, batch_error(exc)))
                 pred = None
             dt = time.perf_counter() - t0
             done += 1
