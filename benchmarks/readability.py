@@ -98,16 +98,17 @@ def main() -> None:
                                        deltas=np.asarray(deltas, np.float64)))
             for row in report.rows:
                 passes[key, row.control] += row.status == "pass"
-                rises[key, row.control].append(row.rise or 0.0)
+                if row.rise is not None:  # not checkable: no rise
+                    rises[key, row.control].append(row.rise)
         print(name, "  ".join(f"{k} {sum(passes[k, c] for c in controls)}" for k in names),
               flush=True)
     print("\n| control | " + " | ".join(f"{k} passes | {k} rise" for k in names) + " |")
     print("|---|" + "---:|---:|" * len(names))
     for c in controls:
-        print(f"| {c} | " + " | ".join(f"{passes[k, c]} | {np.mean(rises[k, c]):.3f}"
+        print(f"| {c} | " + " | ".join(f"{passes[k, c]} | {np.mean(rises[k, c] or [0.0]):.3f}"
                                       for k in names) + " |")
     print("| all | " + " | ".join(f"{sum(passes[k, c] for c in controls)} | "
-                                  f"{np.mean([np.mean(rises[k, c]) for c in controls]):.3f}"
+                                  f"{np.mean([np.mean(rises[k, c]) for c in controls if rises[k, c]]):.3f}"
                                   for k in names) + " |")
 
 

@@ -682,5 +682,7 @@ def test_rig_memory_estimate_covers_the_measured_peaks(monkeypatch):
     with pytest.raises(InputError, match="set TOPORIG_SKIP_MEMORY_CHECK=1"):
         memory.check_rig_memory(10**6, "scan.ply", available=gib)
     memory.check_rig_memory(10**5, "scan.ply", available=2 * gib)
+    with pytest.raises(InputError):  # four rigs side by side share the 2 GiB
+        memory.check_rig_memory(10**5, "scan.ply", available=2 * gib, share=4)
     monkeypatch.setenv(memory.SKIP_ENV, "1")
     memory.check_rig_memory(10**6, "scan.ply", available=gib)

@@ -170,7 +170,7 @@ def test_fit_and_transfer_rejects_bad_input(ict) -> None:
                            template_anchors=TemplateAnchors.from_vertices(ict.landmarks68))
 
 
-def test_fit_and_transfer_with_almost_no_opening_border(ict) -> None:
+def test_fit_and_transfer_with_almost_no_opening_border(ict, monkeypatch) -> None:
     """An eyeless sculpt whose remeshed mouth leaves only a border sample or two near the seams
     (it crashed: the border match asked for 4 neighbours) still gets a transfer that moves."""
     pytest.importorskip("mediapipe")
@@ -189,7 +189,25 @@ def test_fit_and_transfer_with_almost_no_opening_border(ict) -> None:
     v, f = remesh(case.vertices, case.faces, RemeshSpec("isotropic", 13084))
     lm = detect_landmarks(v, f, up=np.array([0.0, 1.0, 0.0]),
                           forward=np.array([0.0, 0.0, 1.0])).points
+    import toporig_cli.prior.fit as fit
+
+    borders, kept = [], []  # how many target border samples the fit keeps near the seams
+    real_boundary, real_near = fit.sample_boundary, fit.near_seams
+
+    def boundary(*args, **kwargs):
+        borders.append(real_boundary(*args, **kwargs))
+        return borders[-1]
+
+    def near(points, *args, **kwargs):
+        out = real_near(points, *args, **kwargs)
+        if any(points is b[0] for b in borders):
+            kept.append(int(out.sum()))
+        return out
+
+    monkeypatch.setattr(fit, "sample_boundary", boundary)
+    monkeypatch.setattr(fit, "near_seams", near)
     res = fit_and_transfer(v, f, lm, ict, template_anchors=anchors)
+    assert kept and 0 < kept[0] < 4, kept  # the case this test is about
     moves = np.linalg.norm(res.deltas, axis=2).max(1)
     for name in ("jawOpen", "eyeBlink_L", "mouthSmile_R"):
         assert moves[controls.LEARNED.index(name)] > 0.1  # cm

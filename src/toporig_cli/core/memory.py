@@ -25,8 +25,14 @@ def rig_peak_bytes(num_vertices: int) -> int:
 
 
 def available_bytes() -> int | None:
-    """Memory the system can give without swapping (Linux ``MemAvailable``; elsewhere the free
-    physical pages), or None where it cannot be read."""
+    """Memory this process can get without swapping or being killed: the system's
+    (``MemAvailable`` on Linux; elsewhere the free physical pages) and, inside a container,
+    what its cgroup limit leaves (the smaller); None where neither can be read."""
+    found = [b for b in (_system_available(), _cgroup_available()) if b is not None]
+    return min(found) if found else None
+
+
+def _system_available() -> int | None:
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
             for line in fh:
@@ -40,13 +46,29 @@ def available_bytes() -> int | None:
         return None
 
 
-def check_rig_memory(num_vertices: int, name: str, available: int | None = None) -> None:
-    """Raise InputError when rigging ``name`` would need more memory than is available
-    (``available`` bytes; default ``available_bytes()``); ``$TOPORIG_SKIP_MEMORY_CHECK`` set
-    skips the check."""
+def _cgroup_available() -> int | None:
+    """cgroup v2 ``memory.max`` minus ``memory.current`` (None: no limit, or not readable)."""
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            limit = fh.read().strip()
+        if limit == "max":
+            return None
+        with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+            return max(0, int(limit) - int(fh.read().strip()))
+    except (OSError, ValueError):
+        return None
+
+
+def check_rig_memory(num_vertices: int, name: str, available: int | None = None,
+                     share: int = 1) -> None:
+    """Raise InputError when rigging ``name`` would need more than its ``share``-th of the
+    memory available (``available`` bytes; default ``available_bytes()``): ``share`` rigs run
+    side by side in a ``--jobs`` batch. ``$TOPORIG_SKIP_MEMORY_CHECK`` set skips the check."""
     if os.environ.get(SKIP_ENV):
         return
     free = available_bytes() if available is None else available
+    if free is not None:
+        free //= max(1, share)
     need = rig_peak_bytes(num_vertices)
     if free is None or need <= free:
         return

@@ -84,6 +84,8 @@ class RigOptions:
         gaze_mode: "follow" (the lids ride with the eyeballs: ICT's eyeLook skin motion from
             the prior, ``rig.lid_follow``) or "rigid" (eyeballs only, for users who drive their
             own lids; the paper model is always rigid).
+        jobs: rigs running side by side (a ``--jobs`` batch); each is held to its share of the
+            free memory (``core.memory``).
     """
 
     names: str = "ict"
@@ -99,6 +101,7 @@ class RigOptions:
     chunk: int | None = None
     model: str = "toporig"
     gaze_mode: str = "follow"
+    jobs: int = 1
 
 
 class _Timer:
@@ -183,7 +186,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     names, sources = output_plan(opts)
     with timer("weld"):
         mesh = welded if welded is not None else weld(asset)
-    check_rig_memory(len(mesh.vertices), asset.path.name)
+    check_rig_memory(len(mesh.vertices), asset.path.name, share=opts.jobs)
     with timer("landmarks"):
         if landmarks is not None:
             lm = landmarks
