@@ -7,6 +7,8 @@ it adds the reference (ICT's own target, the known answer) and the classical fit
 
     python benchmarks/readability.py --heads /tmp/eval_heads --controls browOuterUp_L,browOuterUp_R
     python benchmarks/readability.py --data data_cache/build1 --limit 8 --ict ../shared/ict-facekit
+    python benchmarks/readability.py --heads /tmp/eval_heads --controls all \
+        --prior-config smooth=1 --prior-config smoothing=1.0
 """
 
 from __future__ import annotations
@@ -24,16 +26,39 @@ BROWS = "browDown_L,browDown_R,browInnerUp_L,browInnerUp_R,browOuterUp_L,browOut
 
 CORRECTIONS: list[Path] = []
 """Other correction files to compare (``--correction``), each a variant of its own."""
+PRIOR_CONFIGS: dict[str, dict] = {}
+"""Other prior settings to compare (``--prior-config``), each with the bundled correction."""
+
+
+def prior_config_arg(text: str) -> tuple[str, dict]:
+    """``smooth=1,smoothing=1.0`` -> (that text, {"smooth": 1, "smoothing": 1.0}): fields of
+    ``PriorConfig`` with int / float / bool values."""
+    from dataclasses import fields
+
+    from toporig_cli.prior.expressions import PriorConfig
+
+    kinds = {f.name: type(getattr(PriorConfig(), f.name)) for f in fields(PriorConfig)}
+    out = {}
+    for item in text.split(","):
+        key, _, value = item.partition("=")
+        if kinds.get(key) not in (int, float, bool):
+            raise argparse.ArgumentTypeError(f"{key!r} is not a numeric PriorConfig field")
+        out[key] = value.lower() in ("1", "true") if kinds[key] is bool else kinds[key](value)
+    return text, out
 
 
 def _variants(head, controls, extra=None) -> dict[str, np.ndarray]:
     from toporig_cli.model.correction import corrected_deltas, load_correction
-    from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.prior.expressions import PriorConfig, transfer_expressions
 
     prior = transfer_expressions(head.vertices, head.faces, head.landmarks, controls)
     out = {"prior": prior.deltas, "toporig": corrected_deltas(prior, load_correction())}
     for path in CORRECTIONS:
         out[path.stem] = corrected_deltas(prior, load_correction(path))
+    for name, settings in PRIOR_CONFIGS.items():
+        other = transfer_expressions(head.vertices, head.faces, head.landmarks, controls,
+                                     config=PriorConfig(**settings))
+        out[name] = corrected_deltas(other, load_correction())
     out.update(extra or {})
     return out
 
@@ -79,15 +104,21 @@ def main() -> None:
     src.add_argument("--data", type=Path, help="built data set (its val split)")
     ap.add_argument("--limit", type=int, default=8, help="val identities (--data)")
     ap.add_argument("--ict", type=Path, default=None, help="ICT FaceKit (--data: transfer)")
-    ap.add_argument("--controls", default=BROWS)
+    ap.add_argument("--controls", default=BROWS, help="comma-separated, or all (the 45)")
     ap.add_argument("--correction", type=Path, action="append", default=[],
                     help="another correction file to compare (repeatable)")
+    ap.add_argument("--prior-config", type=prior_config_arg, action="append", default=[],
+                    metavar="FIELD=VALUE[,...]",
+                    help="toporig with other prior settings, e.g. smooth=1 (repeatable)")
     args = ap.parse_args()
     CORRECTIONS.extend(args.correction)
+    PRIOR_CONFIGS.update(args.prior_config)
 
     from toporig_cli.eval.check import check_rig
 
-    controls = tuple(args.controls.split(","))
+    from toporig_cli.controls import LEARNED
+
+    controls = LEARNED if args.controls == "all" else tuple(args.controls.split(","))
     passes: dict = defaultdict(int)
     rises: dict = defaultdict(list)
     names: list[str] = []

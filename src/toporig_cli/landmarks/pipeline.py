@@ -53,7 +53,11 @@ FRONT_MARGIN = 1.5
 """When the face found in the whole-mesh frontal view spans less than REFRAME_BELOW of the
 image width, the frontal view is rendered again framed on it (FRONT_MARGIN around the
 landmarks). Not done for heads that fill the view: on ICT, re-framing a face that already spans
-~40% of the image made rotation agreement slightly worse (median 0.5 -> 0.8 mm)."""
+~40% of the image made rotation agreement slightly worse (median 0.5 -> 0.8 mm). Nor is a
+face detected again on its render warped toward MediaPipe's canonical proportions (a 2D TPS
+from the first detection, landmarks mapped back through it): a caricature's tiny jaw or huge
+eyes did not come out closer, and every strength measured worse (4 caricature suite cases
+2.83 -> 3.27 mm median at half strength, 4.07 at full; 3 axis-aligned 1.78 -> 2.03 / 2.75)."""
 SIDE_SIZE = 320
 SIDE_MARGIN = 1.6
 """Framing margin of the side views around the frontal view's landmarks."""

@@ -23,7 +23,10 @@ looks (``pipeline``). Six ICT identities decimated, orientation given, median er
 the carried answer: 3.22 -> 2.28 mm at 3k faces, 2.63 -> 2.00 at 5k, 1.78 -> 1.66 at 10k,
 1.70 -> 1.70 at 19k. Not above 15k: on ``examples/cartoon.glb`` (18.9k faces, stylized, sharp
 lips) the smoothed render moved the landmarks 0.8 mm (median, max 7.5) and ``eval --heads``
-lost 5 of 39 controls for every method (rbf 0.564 -> 0.436; 0.462 with the second look off)."""
+lost 5 of 39 controls for every method (rbf 0.564 -> 0.436; 0.462 with the second look off).
+Two Loop steps below 6k faces gained nothing (six "decimated" suite cases, searched as the CLI
+does: 2.54 -> 2.53 mm median); the carried answer is only 0.28 mm (median) off those heads'
+surfaces, so the rest is the detector on a head that has lost its lid and lip detail."""
 
 CHILD_CORNERS = np.array([[[1, 0, 0], [.5, .5, 0], [.5, 0, .5]],
                           [[.5, .5, 0], [0, 1, 0], [0, .5, .5]],

@@ -52,7 +52,10 @@ class PriorConfig:
     Attributes:
         smoothing: TPS regularization relative to the landmarks' mean squared spread (10: a
             stiff warp, since detection noise makes a tight one hurt and ``register`` fits the
-            surface after it; chosen on a built val split; the classical baseline uses 1.0).
+            surface after it; chosen on a built val split; the classical baseline uses 1.0;
+            with the bundled correction, 1.0 gave val MAE 0.0987 / 0.0801 mm against 0.0941 /
+            0.0776 on ICT topology / remeshed, and read no better on the 16 generated heads
+            of ``benchmarks/make_eval_heads.py``: 294 / 624 classifier passes against 290).
         outlier_ratio: landmarks farther than this x the median residual after the
             similarity leave the warp.
         candidates: template triangles tried per head vertex.
@@ -60,7 +63,9 @@ class PriorConfig:
         sides: keep lip and lid sides apart (``prior.seams``).
         smooth: one-ring averaging passes over all the carried deltas, along edges whose ends
             share part and side (``prior.smoothing``; 0: the classical baseline's 2 blur
-            motion that is sharp and right, most on coarse heads).
+            motion that is sharp and right, most on coarse heads; with the correction, 1 / 2
+            passes: val MAE 0.0943 / 0.0807 and 0.0950 / 0.0856 mm, generated heads 294 and
+            281 passes, against 0.0941 / 0.0776 mm and 290 for 0; transfer reads 312).
         fold_passes, fold_rings, fold_stretch: one-ring averaging passes, per control, only
             within ``fold_rings`` of the faces it folds or stretches past ``fold_stretch`` x
             (``smooth_folds``: closest points jumping between template triangles).
