@@ -33,7 +33,8 @@ t0 = time.perf_counter()
 import torch
 from toporig_cli.model.checkpoint import load_weights, save_weights
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
-from toporig_cli.rig.pipeline import RigOptions, rig_file
+from toporig_cli.export.rig_run import rig_file
+from toporig_cli.rig.pipeline import RigOptions
 args = json.loads(sys.argv[1])
 from toporig_cli.rig.predict import auto_threads
 torch.set_num_threads(args["threads"] or auto_threads())  # as `toporig rig` does

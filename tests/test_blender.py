@@ -99,7 +99,8 @@ def _blender(script: str, *args: Path, tmp: Path) -> dict:
 def rigged(tmp_path_factory: pytest.TempPathFactory):
     """examples/head.glb rigged by the bundled weights (real detection), and its RigResult."""
     from toporig_cli.io import load_asset
-    from toporig_cli.rig.pipeline import rig_asset, write_rig
+    from toporig_cli.export.rig_run import write_rig
+    from toporig_cli.rig.pipeline import rig_asset
 
     out = tmp_path_factory.mktemp("blender") / "head_rigged.glb"
     asset = load_asset(EXAMPLE)

@@ -27,7 +27,8 @@ from toporig_cli.model.checkpoint import bundled_weights, load_weights, save_wei
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
 from toporig_cli.rig.mouth import lower_jaw_rigid_motion
 from toporig_cli.landmarks.user_file import anchor_points
-from toporig_cli.rig.pipeline import RigOptions, rig_asset, write_rig
+from toporig_cli.export.rig_run import write_rig
+from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 HEAD = EXAMPLES / "head.glb"

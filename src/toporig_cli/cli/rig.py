@@ -107,7 +107,7 @@ def rig_checked(src: Path, out: Path, net, opts, *, meta: dict, preview: Path | 
     file the validator finds errors in (ExportError, exit 4: a bug of ours)."""
     from toporig_cli.core.files import provisional
     from toporig_cli.export.validate import reject_output
-    from toporig_cli.rig.pipeline import rig_file
+    from toporig_cli.export.rig_run import rig_file
 
     with provisional(*outputs_of(out, preview)):
         run = rig_file(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)

@@ -1,5 +1,5 @@
 """The whole rig of one head: landmarks -> prior (+ residual) -> rigid eyes and mouth -> named
-targets.
+targets (``export.rig_run`` writes and validates it).
 
 Dimension letters: V welded vertices, F welded faces, K output targets, L = 478 landmarks.
 
@@ -28,7 +28,7 @@ Stages (each timed into ``RigResult.timings``):
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
    chin and lower-lip landmarks (only the 4 jaw controls move teeth, ``rig.mouth.JAW_CONTROLS``);
    the input's oral parts and every inserted part move by it, weighted by their jaw weight.
-7. ``names``: ICT order and names, or Apple's 52 ARKit names (browInnerUp and cheekPuff are
+7. ``names`` (``rig.assemble``): ICT order and names, or Apple's 52 ARKit names (browInnerUp and cheekPuff are
    L + R sums, tongueOut moves the tongue forward out of the mouth).
 
 Inner mouth policy: with no oral geometry in the input, the procedural mouth is inserted
@@ -44,8 +44,9 @@ import logging
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -58,6 +59,11 @@ from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.landmarks.user_file import landmarks_from_file
 from toporig_cli.model.network import TopoRigNet
 from toporig_cli.rig.targets import ExtraPrimitive, RigResult
+
+if TYPE_CHECKING:
+    from toporig_cli.rig.assemble import HeadParts, JawMotion
+    from toporig_cli.rig.gaze import Eye
+    from toporig_cli.rig.mouth import OralParts
 
 log = logging.getLogger(__name__)
 
@@ -169,11 +175,9 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         RigResult with (K, V, 3) welded deltas, the added parts, the welded mesh and the
         landmarks. Raises LandmarkError when no face is found, WeightsError for bad weights.
     """
-    from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks
-    from toporig_cli.rig import gaze as gz
     from toporig_cli.rig import mouth as mo
-    from toporig_cli.rig.lid_follow import blink_recesses, hold_eyes, lid_follow_targets
-    from toporig_cli.rig.procedural_mouth import build_inner_mouth
+    from toporig_cli.rig.assemble import HeadParts, assemble_targets
+    from toporig_cli.rig.lid_follow import blink_recesses, hold_eyes
 
     opts = options or RigOptions()
     if net is None or isinstance(net, (str, Path)):
@@ -188,184 +192,157 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         mesh = welded if welded is not None else weld(asset)
     check_rig_memory(len(mesh.vertices), asset.path.name, share=opts.jobs)
     with timer("landmarks"):
-        if landmarks is not None:
-            lm = landmarks
-            info["landmarks"] = "given"
-        elif opts.landmarks_path is not None:
-            lm = landmarks_from_file(Path(opts.landmarks_path), mesh, opts.up, opts.forward)
-            info["landmarks"] = f"file {opts.landmarks_path}"
-        else:
-            lm = detect_asset_landmarks(asset, mesh, up=opts.up, forward=opts.forward).landmarks
-            info["landmarks"] = "detected"
-        info["landmarks_found"] = int(lm.valid.sum())
-    up, forward = lm.up, lm.forward
-    v_count = len(mesh.vertices)
-
+        lm = _landmarks(asset, mesh, landmarks, opts, info)
     with timer("eyes"):
-        eyes: list = []
-        try:  # eyes are found even without gaze targets: they must stay rigid
-            colors = gz.source_iris_colors(asset_shading(asset, mesh), mesh.faces, lm)
-            eyes = gz.find_eyes(mesh, lm, source_colors=colors)
-        except LandmarkError as exc:
-            log.warning("%s: no eyes: %s", asset.path, exc)
-        eye_ids = (np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)
-                   if eyes else np.zeros(0, np.int64))
-        info["eyes"] = [{"side": e.side, "inserted": bool(e.fused), "radius": float(e.radius),
-                         "center": [float(c) for c in e.center],
-                         "vertices": int(len(e.vertices)), "fit_rms": float(e.fit_rms),
-                         "extras": [x.name for x in e.extras]} for e in eyes]
+        eyes, eye_ids = _eyes(asset, mesh, lm, info)
     with timer("mouth_detect"):
-        eye_comps = tuple(int(c) for e in eyes for c in e.components)
-        try:
-            oral = mo.find_oral_geometry(mesh, lm, exclude_components=eye_comps)
-        except LandmarkError as exc:
-            log.warning("%s: no mouth landmarks: %s", asset.path, exc)
-            oral = None
-        if oral is not None:
-            oral_ids = np.setdiff1d(oral.vertices, eye_ids)
-            keep = np.isin(oral.vertices, oral_ids)
-            oral_weight = oral.jaw_weight[keep]
-            oral_ids = oral.vertices[keep]
-        else:
-            oral_ids, oral_weight = np.zeros(0, np.int64), np.zeros(0)
+        oral, oral_ids, oral_weight = _oral(asset, mesh, lm, eyes, eye_ids)
 
-    learned_needed = sorted({s for src in sources for s in src if s in LEARNED},
-                            key=ICT_NAMES.index)
-    jaw_needed = learned_needed  # the controls the network runs for (jaw motion per control)
+    controls = sorted({s for src in sources for s in src if s in LEARNED}, key=ICT_NAMES.index)
     if net.corrective:
-        learned, gaze_skin = _corrected(net, meta, mesh, lm, jaw_needed, opts, timer, info)
+        learned, gaze_skin = _corrected(net, meta, mesh, lm, controls, opts, timer, info)
     else:
-        learned, gaze_skin = _paper(net, meta, mesh, lm, jaw_needed, opts, timer), {}
-    row = {c: i for i, c in enumerate(jaw_needed)}
+        learned, gaze_skin = _paper(net, meta, mesh, lm, controls, opts, timer), {}
 
     with timer("post"):
-        hold_eyes(learned, jaw_needed, eyes, mesh.vertices, mesh.faces, oral_ids)
-        recess = blink_recesses(learned, jaw_needed, eyes, mesh.vertices, mesh.faces, oral_ids)
-        for name, (e_i, shift) in recess.items():
+        hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids)
+        recess = blink_recesses(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids)
+        for e_i, shift in recess.values():
             info["eyes"][e_i]["blink_recess"] = float(np.linalg.norm(shift) / eyes[e_i].radius)
-        # lower-jaw rigid motion of every learned control (identity for non-jaw controls)
-        try:
-            if not jaw_needed:
-                raise LandmarkError("no learned controls")
-            neutral_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm,
-                                                 exclude_vertices=oral_ids)
-            moved_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm, deltas=learned,
-                                               exclude_vertices=oral_ids)
-            tt = mo.teeth_targets(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
-                                  neutral_jaw, moved_jaw, controls=list(jaw_needed))
-            rot, trans = tt.rotations, tt.translations
-        except LandmarkError as exc:
-            if jaw_needed:
-                log.warning("%s: jaw coupling off: %s", asset.path, exc)
-            rot = np.tile(np.eye(3), (len(jaw_needed), 1, 1))
-            trans = np.zeros((len(jaw_needed), 3))
+        jaw = _jaw_motion(asset, mesh, lm, learned, controls, oral_ids)
         if len(oral_ids):
-            learned[:, oral_ids] = mo.rigid_deltas(mesh.vertices[oral_ids], rot, trans,
-                                                   oral_weight).astype(np.float32)
-        extras: list[ExtraPrimitive] = []
-        mouth_parts: list[ExtraPrimitive] = []
-        has_oral = oral is not None and not oral.empty
-        info["mouth"] = ("kept" if has_oral else "none")
-        if (opts.mouth and not has_oral) or opts.replace_mouth:
-            try:
-                mouth_parts = build_inner_mouth(
-                    lm, up, forward, skin=mesh,
-                    jaw_poses=[(learned[row[c]], rot[row[c]], trans[row[c]])
-                               for c in mo.JAW_CONTROLS if c in row])
-                info["mouth"] = "inserted" + (" (input's kept, jaw-coupled)" if has_oral else "")
-            except LandmarkError as exc:
-                log.warning("%s: no inner mouth: %s", asset.path, exc)
-                if "not inserted" in str(exc):
-                    info["mouth"] = "not inserted (no room behind the lips)"
-        if has_oral:
-            info["oral_parts"] = {k: int(len(getattr(oral, k))) for k in
-                                  ("upper_teeth", "lower_teeth", "tongue", "bag", "mixed")}
-
-        # per-name deltas
-        k = len(names)
-        deltas = np.zeros((k, v_count, 3), np.float32)
-        eye_extras = [(e_i, x_i, x) for e_i, e in enumerate(eyes)
-                      for x_i, x in enumerate(e.extras)]
-        extra_d = [np.zeros((k, len(x.positions), 3)) for _, _, x in eye_extras]
-        mouth_d = [np.zeros((k, len(x.positions), 3)) for x in mouth_parts]
-        jaw_r = np.tile(np.eye(3), (k, 1, 1))
-        jaw_t = np.zeros((k, 3))
-        skin_ids = np.setdiff1d(np.arange(v_count), np.concatenate([eye_ids, oral_ids]))
-        width = float(np.linalg.norm(lm.points[61] - lm.points[291])) \
-            if np.isfinite(lm.points[[61, 291]]).all() else 0.0
-        bag_follow = {m_i: mo.skin_follow(x.positions, mesh.vertices[skin_ids], skin_ids, width)
-                      for m_i, x in enumerate(mouth_parts)
-                      if x.role == "mouth_bag" and width > 0 and len(skin_ids)}
-        gaze_cache = {}
-        for e_i, e in enumerate(eyes):
-            welded_g, extra_g = gz.eye_gaze_targets(e, mesh.vertices, up, forward,
-                                                    opts.gaze_max_deg)
-            gaze_cache[e_i] = (welded_g, extra_g)
-        lids = (lid_follow_targets(gaze_skin, eyes, mesh.vertices, up, forward,
-                                   opts.gaze_max_deg, rigid=np.concatenate([eye_ids, oral_ids]))
-                if gaze_skin else {})
-        info["gaze"] = "lids follow" if lids else "rigid eyeballs"
-        tongue_src = None
-        for j, (name, src) in enumerate(zip(names, sources)):
-            if not src and name == "tongueOut":
-                tongue_src = j
-                continue
-            for s in src:
-                if s in GAZE:
-                    if s in lids:
-                        deltas[j] += lids[s]
-                    for e_i, e in enumerate(eyes):
-                        welded_g, extra_g = gaze_cache[e_i]
-                        if s in welded_g:
-                            deltas[j, e.vertices] += welded_g[s].astype(np.float32)
-                        for n_i, (ee, x_i, x) in enumerate(eye_extras):
-                            if ee == e_i and s in extra_g[x_i]:
-                                extra_d[n_i][j] += extra_g[x_i][s]
-                    continue
-                deltas[j] += learned[row[s]]
-                if s in recess:
-                    e_i, shift = recess[s]
-                    deltas[j, eyes[e_i].vertices] += shift.astype(np.float32)
-                    for n_i, (ee, _, _) in enumerate(eye_extras):
-                        if ee == e_i:
-                            extra_d[n_i][j] += shift
-                if mouth_parts:
-                    r_, t_ = rot[row[s]], trans[row[s]]
-                    for m_i, x in enumerate(mouth_parts):
-                        rigid = mo.rigid_deltas(x.positions, r_[None], t_[None], x.jaw_weight)[0]
-                        if m_i in bag_follow:
-                            ids, w = bag_follow[m_i]
-                            rigid = (1 - w[:, None]) * rigid + w[:, None] * learned[row[s]][ids]
-                        mouth_d[m_i][j] += rigid
-            if len(src) == 1 and src[0] in row:
-                jaw_r[j], jaw_t[j] = rot[row[src[0]]], trans[row[src[0]]]
-        if tongue_src is not None:
-            lip_front = lm.points[0]
-            tongue_parts = [i for i, x in enumerate(mouth_parts) if x.role == "tongue"]
-            if tongue_parts:
-                for i in tongue_parts:
-                    mouth_d[i][tongue_src] = mo.tongue_out_target(mouth_parts[i].positions, up,
-                                                                  forward, lip_front)
-            elif has_oral and len(oral.tongue):
-                deltas[tongue_src, oral.tongue] = mo.tongue_out_target(
-                    mesh.vertices[oral.tongue], up, forward, lip_front)
-            else:
-                info["tongueOut"] = "no tongue: the target is empty"
-        for (_, _, x), d in zip(eye_extras, extra_d):
-            x.deltas = d.astype(np.float32)
-            extras.append(x)
-        for x, d in zip(mouth_parts, mouth_d):
-            x.deltas = d.astype(np.float32)
-            extras.append(x)
+            learned[:, oral_ids] = mo.rigid_deltas(mesh.vertices[oral_ids], jaw.rotations,
+                                                   jaw.translations, oral_weight
+                                                   ).astype(np.float32)
+        parts = HeadParts(eyes, eye_ids, oral, oral_ids, [])
+        parts.mouth_parts = _inner_mouth(asset, parts, mesh, lm, learned, controls, jaw, opts,
+                                         info)
+        targets = assemble_targets(names, sources, learned, controls, jaw, recess, parts, mesh,
+                                   lm, gaze_skin, opts.gaze_max_deg, info)
     del learned
     result = RigResult(names=names, controls=tuple(s[0] if s else n for n, s in
                                                    zip(names, sources)),
-                       deltas=deltas, extras=extras, eye_vertices=eye_ids,
-                       oral_vertices=oral_ids.astype(np.int64), jaw_rotations=jaw_r,
-                       jaw_translations=jaw_t, timings=timer.timings, info=info,
-                       welded=mesh, landmarks=lm)
+                       deltas=targets.deltas, extras=targets.extras, eye_vertices=eye_ids,
+                       oral_vertices=oral_ids.astype(np.int64),
+                       jaw_rotations=targets.jaw_rotations,
+                       jaw_translations=targets.jaw_translations, timings=timer.timings,
+                       info=info, welded=mesh, landmarks=lm)
     result.info["cpu_s"] = {k: round(v, 3) for k, v in timer.cpu.items()}
     return result
+
+
+def _landmarks(asset: Asset, mesh: WeldedMesh, given: LandmarkSet | None, opts: RigOptions,
+               info: dict) -> LandmarkSet:
+    """The given landmarks, else the user's file re-anchored on the welded surface, else
+    detected; ``info`` records which and how many were found."""
+    from toporig_cli.landmarks.pipeline import detect_asset_landmarks
+
+    if given is not None:
+        lm = given
+        info["landmarks"] = "given"
+    elif opts.landmarks_path is not None:
+        lm = landmarks_from_file(Path(opts.landmarks_path), mesh, opts.up, opts.forward)
+        info["landmarks"] = f"file {opts.landmarks_path}"
+    else:
+        lm = detect_asset_landmarks(asset, mesh, up=opts.up, forward=opts.forward).landmarks
+        info["landmarks"] = "detected"
+    info["landmarks_found"] = int(lm.valid.sum())
+    return lm
+
+
+def _eyes(asset: Asset, mesh: WeldedMesh, lm: LandmarkSet, info: dict
+          ) -> tuple[list[Eye], np.ndarray]:
+    """The head's eyes, with eyeballs inserted where needed (``rig.gaze.find_eyes``; found
+    even without gaze targets: they must stay rigid), and all their welded vertices; recorded
+    in ``info["eyes"]``."""
+    from toporig_cli.landmarks.pipeline import asset_shading
+    from toporig_cli.rig import gaze as gz
+
+    eyes: list = []
+    try:
+        colors = gz.source_iris_colors(asset_shading(asset, mesh), mesh.faces, lm)
+        eyes = gz.find_eyes(mesh, lm, source_colors=colors)
+    except LandmarkError as exc:
+        log.warning("%s: no eyes: %s", asset.path, exc)
+    eye_ids = (np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)
+               if eyes else np.zeros(0, np.int64))
+    info["eyes"] = [{"side": e.side, "inserted": bool(e.fused), "radius": float(e.radius),
+                     "center": [float(c) for c in e.center],
+                     "vertices": int(len(e.vertices)), "fit_rms": float(e.fit_rms),
+                     "extras": [x.name for x in e.extras]} for e in eyes]
+    return eyes, eye_ids
+
+
+def _oral(asset: Asset, mesh: WeldedMesh, lm: LandmarkSet, eyes: list[Eye],
+          eye_ids: np.ndarray) -> tuple[OralParts | None, np.ndarray, np.ndarray]:
+    """The input's own teeth, tongue and mouth bag (``rig.mouth.find_oral_geometry``), or
+    None: (the parts, their welded vertices outside the eyes, those vertices' jaw weights)."""
+    from toporig_cli.rig import mouth as mo
+
+    none = (None, np.zeros(0, np.int64), np.zeros(0))
+    try:
+        oral = mo.find_oral_geometry(mesh, lm,
+                                     exclude_components=tuple(int(c) for e in eyes
+                                                              for c in e.components))
+    except LandmarkError as exc:
+        log.warning("%s: no mouth landmarks: %s", asset.path, exc)
+        return none
+    if oral is None:
+        return none
+    keep = np.isin(oral.vertices, np.setdiff1d(oral.vertices, eye_ids))
+    return oral, oral.vertices[keep], oral.jaw_weight[keep]
+
+
+def _jaw_motion(asset: Asset, mesh: WeldedMesh, lm: LandmarkSet, learned: np.ndarray,
+                controls: list[str], oral_ids: np.ndarray) -> JawMotion:
+    """The lower jaw's rigid motion under each learned control: the Kabsch fit of the chin and
+    lower-lip landmarks the control moves (identity where they cannot be found)."""
+    from toporig_cli.rig import mouth as mo
+    from toporig_cli.rig.assemble import JawMotion
+
+    try:
+        if not controls:
+            raise LandmarkError("no learned controls")
+        neutral_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm,
+                                             exclude_vertices=oral_ids)
+        moved_jaw = mo.jaw_landmark_points(mesh.vertices, mesh.faces, lm, deltas=learned,
+                                           exclude_vertices=oral_ids)
+        tt = mo.teeth_targets(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
+                              neutral_jaw, moved_jaw, controls=list(controls))
+        return JawMotion(tt.rotations, tt.translations)
+    except LandmarkError as exc:
+        if controls:
+            log.warning("%s: jaw coupling off: %s", asset.path, exc)
+        return JawMotion(np.tile(np.eye(3), (len(controls), 1, 1)), np.zeros((len(controls), 3)))
+
+
+def _inner_mouth(asset: Asset, parts: HeadParts, mesh: WeldedMesh, lm: LandmarkSet,
+                 learned: np.ndarray, controls: list[str], jaw: JawMotion, opts: RigOptions,
+                 info: dict) -> list[ExtraPrimitive]:
+    """The procedural inner mouth (``rig.procedural_mouth``), posed by the jaw controls, when
+    the input has none (or with ``replace_mouth``); ``info["mouth"]`` says what was done."""
+    from toporig_cli.rig import mouth as mo
+    from toporig_cli.rig.procedural_mouth import build_inner_mouth
+
+    row = {c: i for i, c in enumerate(controls)}
+    mouth_parts: list[ExtraPrimitive] = []
+    info["mouth"] = "kept" if parts.has_oral else "none"
+    if (opts.mouth and not parts.has_oral) or opts.replace_mouth:
+        try:
+            mouth_parts = build_inner_mouth(
+                lm, lm.up, lm.forward, skin=mesh,
+                jaw_poses=[(learned[row[c]], jaw.rotations[row[c]], jaw.translations[row[c]])
+                           for c in mo.JAW_CONTROLS if c in row])
+            info["mouth"] = "inserted" + (" (input's kept, jaw-coupled)" if parts.has_oral
+                                          else "")
+        except LandmarkError as exc:
+            log.warning("%s: no inner mouth: %s", asset.path, exc)
+            if "not inserted" in str(exc):
+                info["mouth"] = "not inserted (no room behind the lips)"
+    if parts.has_oral:
+        info["oral_parts"] = {k: int(len(getattr(parts.oral, k))) for k in
+                              ("upper_teeth", "lower_teeth", "tongue", "bag", "mixed")}
+    return mouth_parts
 
 
 def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
@@ -412,77 +389,3 @@ def _paper(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet
                                      lm.forward, controls, chunk_vertices=opts.chunk,
                                      device=opts.device, fourier=fourier_from_meta(meta or {}),
                                      inputs=inputs)
-
-
-def write_rig(asset: Asset, result: RigResult, out: Path, validate: bool = True) -> dict:
-    """Write the rig as glTF/GLB (``export.gltf.write_gltf``), then run the Khronos validator
-    when it is installed. Returns {"files": [...], "validator": {...} or None}; timings go to
-    ``result.timings["export"]`` / ``["validate"]``."""
-    from toporig_cli.export.gltf import write_gltf
-
-    t0, c0 = time.perf_counter(), time.process_time()
-    mesh = result.welded
-    targets = mesh.scatter(result.deltas)
-    files = write_gltf(asset, targets, list(result.names), out, extra_primitives=result.extras,
-                       welded=mesh)
-    result.timings["export"] = time.perf_counter() - t0
-    result.info.setdefault("cpu_s", {})["export"] = round(time.process_time() - c0, 3)
-    report = None
-    if validate:
-        from toporig_cli.export.validate import ValidatorMissing, count_errors, validate_gltf
-
-        t0 = time.perf_counter()
-        try:
-            rep = validate_gltf(files[0])
-            report = {"errors": count_errors(rep),
-                      "warnings": int(rep.get("issues", {}).get("numWarnings", 0))}
-        except ValidatorMissing:
-            report = None
-        result.timings["validate"] = time.perf_counter() - t0
-    return {"files": [str(f) for f in files], "validator": report}
-
-
-@dataclass
-class RigRun:
-    """One ``rig_file`` run: outputs, counts, timings (for the CLI's summary table)."""
-
-    input: Path
-    output: Path
-    targets: int = 0
-    vertices: int = 0
-    faces: int = 0
-    timings: dict[str, float] = field(default_factory=dict)
-    validator: dict | None = None
-    info: dict = field(default_factory=dict)
-    files: list[str] = field(default_factory=list)
-    preview: Path | None = None
-
-
-def rig_file(path: Path, out: Path, net: TopoRigNet, options: RigOptions | None = None, *,
-             meta: dict | None = None, preview: Path | None = None, heatmap: bool = False,
-             validate: bool = True) -> RigRun:
-    """load -> ``rig_asset`` -> ``write_rig`` (-> contact sheet), all timed."""
-    from toporig_cli.io import load_asset
-
-    start = time.perf_counter()
-    asset = load_asset(path)
-    t_load = time.perf_counter() - start
-    result = rig_asset(asset, net, options, meta=meta)
-    mesh, lm = result.welded, result.landmarks
-    written = write_rig(asset, result, out, validate=validate)
-    timings = {"load": t_load, **result.timings}
-    if preview is not None:
-        from toporig_cli.core.files import atomic_write_bytes
-        from toporig_cli.landmarks.pipeline import asset_shading, encode_png
-        from toporig_cli.rig.preview import rig_contact_sheet
-
-        t0 = time.perf_counter()
-        sheet = rig_contact_sheet(mesh, result, lm, shading=asset_shading(asset, mesh),
-                                  heatmap=heatmap, title=Path(path).name)
-        atomic_write_bytes(preview, encode_png(sheet))
-        timings["preview"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - start
-    return RigRun(input=Path(path), output=Path(out), targets=result.num_targets,
-                  vertices=asset.num_vertices, faces=asset.num_triangles, timings=timings,
-                  validator=written["validator"], info=result.info, files=written["files"],
-                  preview=preview)
