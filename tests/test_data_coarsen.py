@@ -8,9 +8,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from toporig_cli.data.build import check_sample
 from toporig_cli.data.coarsen import coarsen_arrays, coarsen_dataset
-from toporig_cli.data.dataset import DataDir
+from toporig_cli.data.dataset import DataDir, check_sample
 
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic_data import synthetic_sample, write_synthetic_dataset  # noqa: E402

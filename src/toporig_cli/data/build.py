@@ -1,6 +1,6 @@
 """Build a training set: per identity one ICT-topology sample and transferred remeshed samples.
 
-Layout written (see ``data/dataset.py`` for the reader)::
+Layout written (``data/dataset.py`` reads and checks the sample files)::
 
     DIR/manifest.json            format, settings, controls, stream-2 drops, splits, samples
     DIR/samples/<id>.npz         one mesh with its 45 learned targets and landmarks
@@ -25,7 +25,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -39,17 +38,15 @@ from toporig_cli.data import identities as idn
 from toporig_cli.data import remesh as rm
 from toporig_cli.data import transfer as tr
 from toporig_cli.data import variants as var
+from toporig_cli.data.dataset import FORMAT, check_sample, save_sample
 from toporig_cli.data.ict import ICTModel, load_ict
+from toporig_cli.data.sample_landmarks import (detect_or_fallback, embedding_points,
+                                              template_embedding)
 from toporig_cli.errors import DataError, ToporigError
-from toporig_cli.prior.surface import closest_on_surface
 
 log = logging.getLogger(__name__)
 
-FORMAT = "toporig-data/1"
-NUM_LANDMARKS = 478
 LEARNED_IDX = np.array([ICT_NAMES.index(n) for n in LEARNED])
-SAMPLE_KEYS = ("vertices", "faces", "deltas", "control_mask", "landmarks", "landmark_face",
-               "landmark_bary", "up", "forward", "head_height", "eye_mask")
 
 
 def stream2_dropped_default() -> tuple[str, ...]:
@@ -88,93 +85,6 @@ def split_of(seed: int, identity: int, val: float, test: float) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Landmarks
-
-def closest_anchor(vertices: np.ndarray, faces: np.ndarray,
-                   points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Anchor (L, 3) points (NaN allowed) on a mesh by closest point: face (L,) int64 (-1 for
-    NaN), bary (L, 3), the surface points (L, 3)."""
-    ok = np.isfinite(points).all(axis=1)
-    face = np.full(len(points), -1, np.int64)
-    bary = np.zeros((len(points), 3))
-    pts = np.full((len(points), 3), np.nan)
-    if ok.any():
-        f, b, _, _ = closest_on_surface(vertices, faces, points[ok], None, None, k=8)
-        face[ok], bary[ok] = f, b
-        pts[ok] = np.einsum("lci,lc->li", vertices[faces[f]], b)
-    return face, bary, pts
-
-
-DETECTOR_GATE_MM = 12.0
-"""A detection whose median distance to the template-embedding landmarks exceeds this (mm at a
-240 mm head height) is rejected in favour of the embedding (typically 1-3 mm)."""
-
-
-def detect_or_fallback(vertices: np.ndarray, faces: np.ndarray, up: np.ndarray,
-                       forward: np.ndarray, fallback_points: np.ndarray | None,
-                       use_detector: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """Landmarks of a sample: the inference detector, else ``fallback_points`` (L, 3) in the
-    sample's frame anchored by closest point. Returns points, face, bary and the source:
-    "detector", "fallback" (detection failed) or "fallback_rejected" (detection disagreed with
-    the template embedding by more than ``DETECTOR_GATE_MM``)."""
-    source = "fallback"
-    if use_detector:
-        try:
-            from toporig_cli.landmarks import detect_landmarks
-
-            ls = detect_landmarks(vertices, faces, up=up, forward=forward)
-            if fallback_points is None:
-                return ls.points, ls.face, ls.bary, "detector"
-            ok = np.isfinite(ls.points).all(1) & np.isfinite(fallback_points).all(1)
-            h = vertices @ up
-            mm = 240.0 / max(float(h.max() - h.min()), 1e-12)
-            gap = np.linalg.norm(ls.points[ok] - fallback_points[ok], axis=1) * mm
-            if ok.sum() >= 100 and float(np.median(gap)) <= DETECTOR_GATE_MM:
-                return ls.points, ls.face, ls.bary, "detector"
-            log.info("detection rejected (median %.1f mm from the template embedding)",
-                     float(np.median(gap)) if ok.any() else float("nan"))
-            source = "fallback_rejected"
-        except (ToporigError, ImportError) as exc:
-            log.info("landmark detection failed (%s); using the template embedding", exc)
-    if fallback_points is None:
-        nan = np.full((NUM_LANDMARKS, 3), np.nan)
-        return nan, np.full(NUM_LANDMARKS, -1), np.zeros((NUM_LANDMARKS, 3)), "none"
-    face, bary, pts = closest_anchor(vertices, faces, fallback_points)
-    return pts, face, bary, source
-
-
-def template_embedding(model: ICTModel, use_detector: bool = True) -> dict[str, np.ndarray]:
-    """Landmarks detected once on the ICT template (skin + eyes), as ICT triangle ids + bary.
-
-    Returns {"face": (478,) int64 into ``model.triangles`` (-1 missing), "bary": (478, 3)}.
-    """
-    variant = var.make_variant(model, var.VariantSpec(groups=("skin", "eyeballs", "eye_sockets")))
-    v = model.neutral[variant.vertex_ids]
-    face = np.full(NUM_LANDMARKS, -1, np.int64)
-    bary = np.zeros((NUM_LANDMARKS, 3))
-    if use_detector:
-        try:
-            from toporig_cli.landmarks import detect_landmarks
-
-            ls = detect_landmarks(v, variant.faces, up=np.array([0.0, 1.0, 0.0]),
-                                  forward=np.array([0.0, 0.0, 1.0]))
-            ok = ls.face >= 0
-            face[ok] = variant.face_ids[ls.face[ok]]
-            bary[ok] = ls.bary[ok]
-        except (ToporigError, ImportError) as exc:
-            log.warning("landmarks on the ICT template failed: %s", exc)
-    return {"face": face, "bary": bary}
-
-
-def embedding_points(vertices: np.ndarray, triangles: np.ndarray,
-                     emb: dict[str, np.ndarray]) -> np.ndarray:
-    """(478, 3) points of a template embedding on ICT-topology vertices (V, 3)."""
-    from toporig_cli.landmarks.schema import evaluate_anchors
-
-    return evaluate_anchors(vertices, triangles, emb["face"], emb["bary"])
-
-
-# ---------------------------------------------------------------------------------------------
 # One sample
 
 def weld_sample(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
@@ -190,40 +100,6 @@ def weld_sample(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
     remap = np.cumsum(used) - 1
     idx = keep_src[used]
     return vertices[idx], remap[f], deltas[:, idx], eye[idx]
-
-
-def check_sample(arrays: dict[str, np.ndarray], where: str = "sample") -> None:
-    """Raise DataError unless the arrays form a valid welded sample."""
-    missing = [k for k in SAMPLE_KEYS if k not in arrays]
-    if missing:
-        raise DataError(f"{where}: missing arrays {missing}")
-    v, f, d = arrays["vertices"], arrays["faces"], arrays["deltas"]
-    n = len(v)
-    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-        raise DataError(f"{where}: bad vertices/faces shapes {v.shape} {f.shape}")
-    if d.shape != (len(LEARNED), n, 3):
-        raise DataError(f"{where}: deltas shape {d.shape}, expected {(len(LEARNED), n, 3)}")
-    if len(f) == 0 or f.min() < 0 or f.max() >= n:
-        raise DataError(f"{where}: face indices out of range")
-    if not (np.isfinite(v).all() and np.isfinite(d).all()):
-        raise DataError(f"{where}: non-finite vertices or deltas")
-    if arrays["landmarks"].shape != (NUM_LANDMARKS, 3) or arrays["eye_mask"].shape != (n,):
-        raise DataError(f"{where}: bad landmarks or eye_mask shape")
-
-
-def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
-    """Write atomically; returns the file's sha256."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return digest
 
 
 def _pack(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray, eye: np.ndarray,
@@ -370,7 +246,7 @@ class IdentityBuilder:
                seconds: float) -> dict:
         check_sample(arrays, sid)
         path = self._path(sid)
-        digest = _save_npz(path, arrays)
+        digest = save_sample(path, arrays)
         rec = {"id": sid, "identity": identity, "stream": stream,
                "file": f"samples/{sid}.npz", "num_vertices": int(len(arrays["vertices"])),
                "num_faces": int(len(arrays["faces"])), "sha256": digest,
@@ -423,7 +299,7 @@ def build_dataset(ict: str | os.PathLike | None, out: Path, settings: BuildSetti
             emb = {"face": z["face"], "bary": z["bary"]}
     else:
         emb = template_embedding(model, settings.landmarks)
-        _save_npz(emb_path, emb)
+        save_sample(emb_path, emb)
     ids = list(range(settings.identities))
     records: list[dict] = []
     failures: dict[int, str] = {}

@@ -16,7 +16,8 @@ from typing import Callable
 import numpy as np
 
 from toporig_cli.prior.surface import closest_on_surface
-from toporig_cli.data.build import _save_npz, check_sample, closest_anchor
+from toporig_cli.data.dataset import check_sample, save_sample
+from toporig_cli.data.sample_landmarks import closest_anchor
 from toporig_cli.data.dataset import DataDir
 from toporig_cli.core.geometry import vertex_normals
 
@@ -72,7 +73,7 @@ def coarsen_dataset(src: Path, dst: Path, lo: int = 2000, hi: int = 5000, seed: 
             with np.load(src / rec["file"], allow_pickle=False) as npz:
                 arrays = coarsen_arrays({k: npz[k] for k in npz.files}, target)
             check_sample(arrays, str(out))
-            _save_npz(out, arrays)
+            save_sample(out, arrays)
         with np.load(out, allow_pickle=False) as npz:
             records.append({**rec, "num_vertices": int(len(npz["vertices"]))})
         if on_progress:

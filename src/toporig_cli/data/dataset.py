@@ -1,11 +1,15 @@
-"""Read a data directory written by ``toporig data build`` (format ``toporig-data/1``).
+"""Read a data directory written by ``toporig data build`` (format ``toporig-data/1``), and
+write and check its sample files.
 
 K = 45 learned controls (``controls.LEARNED``), V vertices, F triangles, L = 478 landmarks.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,8 +17,12 @@ import numpy as np
 
 from toporig_cli.controls import LEARNED
 from toporig_cli.errors import DataError
+from toporig_cli.landmarks.schema import NUM_LANDMARKS
 
 FORMAT = "toporig-data/1"
+SAMPLE_KEYS = ("vertices", "faces", "deltas", "control_mask", "landmarks", "landmark_face",
+               "landmark_bary", "up", "forward", "head_height", "eye_mask")
+"""The arrays of a sample file."""
 
 
 @dataclass
@@ -127,3 +135,38 @@ def load_sample(path: Path, record: dict, drop_mask: np.ndarray | None = None) -
                   landmark_face=a["landmark_face"], landmark_bary=a["landmark_bary"],
                   up=a["up"], forward=a["forward"], head_height=float(a["head_height"]),
                   eye_mask=a["eye_mask"].astype(bool))
+
+
+def check_sample(arrays: dict[str, np.ndarray], where: str = "sample") -> None:
+    """Raise DataError unless the arrays form a valid welded sample."""
+    missing = [k for k in SAMPLE_KEYS if k not in arrays]
+    if missing:
+        raise DataError(f"{where}: missing arrays {missing}")
+    v, f, d = arrays["vertices"], arrays["faces"], arrays["deltas"]
+    n = len(v)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise DataError(f"{where}: bad vertices/faces shapes {v.shape} {f.shape}")
+    if d.shape != (len(LEARNED), n, 3):
+        raise DataError(f"{where}: deltas shape {d.shape}, expected {(len(LEARNED), n, 3)}")
+    if len(f) == 0 or f.min() < 0 or f.max() >= n:
+        raise DataError(f"{where}: face indices out of range")
+    if not (np.isfinite(v).all() and np.isfinite(d).all()):
+        raise DataError(f"{where}: non-finite vertices or deltas")
+    if arrays["landmarks"].shape != (NUM_LANDMARKS, 3) or arrays["eye_mask"].shape != (n,):
+        raise DataError(f"{where}: bad landmarks or eye_mask shape")
+
+
+def save_sample(path: Path, arrays: dict[str, np.ndarray]) -> str:
+    """Write a sample's (or the template embedding's) arrays atomically; returns the file's
+    sha256."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return digest
