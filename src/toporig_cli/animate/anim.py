@@ -43,7 +43,6 @@ log = logging.getLogger(__name__)
 ANIMATION_NAME = "toporig_capture"
 HEAD_NODE_NAME = "toporig_head"
 _ICT_INDEX = {n: i for i, n in enumerate(ICT_NAMES)}
-FLOAT = 5126
 
 
 def gaze_weights(eyes: np.ndarray, max_deg: dict[str, float] | None = None) -> np.ndarray:
@@ -169,7 +168,7 @@ def write_animation(rigged: str | os.PathLike, capture: Capture, out_path: str |
         InputError: the rig has no morph targets any capture column drives.
         ExportError: the output could not be written.
     """
-    from toporig_cli.export.gltf import _from_input, glb_bytes
+    from toporig_cli.export.gltf_document import glb_bytes, input_document
 
     src, out = Path(rigged), Path(out_path)
     if out.suffix.lower() != ".glb":
@@ -182,7 +181,7 @@ def write_animation(rigged: str | os.PathLike, capture: Capture, out_path: str |
     cap = resample(capture, fps) if fps else capture
     cap = smooth(cap, smooth_sigma)
     weights = control_weights(cap, max_deg)
-    doc, builder = _from_input(asset)
+    doc, builder = input_document(asset)
     nodes = doc.get("nodes", [])
     meshes = doc.get("meshes", [])
     times = cap.times.astype(np.float32)

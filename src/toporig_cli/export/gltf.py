@@ -23,11 +23,9 @@ Dimension letters: K new targets, N vertices of one primitive, V welded vertices
 
 from __future__ import annotations
 
-import copy
 import json
 import logging
 import os
-import struct
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,100 +37,16 @@ from toporig_cli.core.asset import Asset, Material
 from toporig_cli.core.files import atomic_write_bytes
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import ExportError
+from toporig_cli.export.gltf_document import (ELEMENT_ARRAY_BUFFER, BufferBuilder,
+                                              glb_bytes, input_document, prune_empty)
 from toporig_cli.core.geometry import vertex_normals
-from toporig_cli.io.gltf import read_accessor, sniff_mime
+from toporig_cli.io.gltf import read_accessor
 from toporig_cli.rig.targets import ExtraPrimitive
 
 log = logging.getLogger(__name__)
 
-ARRAY_BUFFER = 34962
-ELEMENT_ARRAY_BUFFER = 34963
-FLOAT = 5126
 NORMAL_CHUNK = 8
 """Targets whose displaced normals are computed at once (bounds temporary memory)."""
-
-
-class _Builder:
-    """One growing binary buffer plus the bufferViews/accessors that point into it."""
-
-    def __init__(self, doc: dict, sparse: bool = True) -> None:
-        self.doc = doc
-        self.sparse = sparse
-        self.chunks: list[bytes] = []
-        self.size = 0
-        doc.setdefault("bufferViews", [])
-        doc.setdefault("accessors", [])
-
-    def append(self, data: bytes, align: int = 4) -> int:
-        pad = (-self.size) % align
-        if pad:
-            self.chunks.append(b"\x00" * pad)
-            self.size += pad
-        offset = self.size
-        self.chunks.append(data)
-        self.size += len(data)
-        return offset
-
-    def view(self, data: bytes, target: int | None = None, align: int = 4) -> int:
-        view: dict[str, Any] = {"buffer": 0, "byteOffset": self.append(data, align),
-                                "byteLength": len(data)}
-        if target is not None:
-            view["target"] = target
-        self.doc["bufferViews"].append(view)
-        return len(self.doc["bufferViews"]) - 1
-
-    def accessor(self, values: np.ndarray, kind: str, target: int | None = ARRAY_BUFFER,
-                 minmax: bool = False) -> int:
-        """Dense accessor of (N, C) float32 or (N,) uint data."""
-        arr = np.ascontiguousarray(values)
-        ctype = {np.dtype("float32"): FLOAT, np.dtype("uint16"): 5123,
-                 np.dtype("uint32"): 5125}[arr.dtype]
-        acc: dict[str, Any] = {"bufferView": self.view(arr.astype(arr.dtype.newbyteorder("<"))
-                                                       .tobytes(), target),
-                               "componentType": ctype, "count": int(len(arr)), "type": kind}
-        if minmax:
-            flat = arr.reshape(len(arr), -1)
-            acc["min"] = [_num(x) for x in flat.min(0)] if len(arr) else [0] * flat.shape[1]
-            acc["max"] = [_num(x) for x in flat.max(0)] if len(arr) else [0] * flat.shape[1]
-        self.doc["accessors"].append(acc)
-        return len(self.doc["accessors"]) - 1
-
-    def delta_accessor(self, delta: np.ndarray) -> int:
-        """(N, 3) float32 morph delta: sparse, zero (no data) or dense, whichever is smallest."""
-        d = np.ascontiguousarray(delta, np.float32)
-        n = len(d)
-        rows = np.flatnonzero((d != 0).any(axis=1))
-        acc: dict[str, Any] = {"componentType": FLOAT, "count": n, "type": "VEC3"}
-        lo = d.min(0) if n else np.zeros(3, np.float32)
-        hi = d.max(0) if n else np.zeros(3, np.float32)
-        acc["min"], acc["max"] = [_num(x) for x in lo], [_num(x) for x in hi]
-        isize = 2 if n <= 65536 else 4
-        if not self.sparse:
-            acc["bufferView"] = self.view(d.astype("<f4").tobytes(), ARRAY_BUFFER)
-        elif len(rows) == 0:
-            pass  # no bufferView and no sparse: the accessor is all zeros
-        elif len(rows) * (12 + isize) < n * 12:
-            itype = np.uint16 if isize == 2 else np.uint32
-            acc["sparse"] = {
-                "count": int(len(rows)),
-                "indices": {"bufferView": self.view(rows.astype(itype).astype(
-                    np.dtype(itype).newbyteorder("<")).tobytes()),
-                    "componentType": 5123 if isize == 2 else 5125},
-                "values": {"bufferView": self.view(d[rows].astype("<f4").tobytes())},
-            }
-        else:
-            acc["bufferView"] = self.view(d.astype("<f4").tobytes(), ARRAY_BUFFER)
-        self.doc["accessors"].append(acc)
-        return len(self.doc["accessors"]) - 1
-
-    def blob(self) -> bytes:
-        return b"".join(self.chunks)
-
-
-def _num(x: Any) -> float | int:
-    """A float32/int scalar as an exact JSON number."""
-    v = float(x)
-    return int(v) if v.is_integer() and abs(v) < 2**53 else v
 
 
 def _check_targets(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]) -> int:
@@ -243,7 +157,7 @@ def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]
     nrm = normal_deltas(asset, targets, welded) if normals and k else [None] * len(local)
     if asset.format in ("gltf", "glb") and asset.meta.get("gltf_json") is not None:
         try:
-            doc, builder = _from_input(asset, sparse)
+            doc, builder = input_document(asset, sparse)
             _add_targets_to_input(doc, builder, asset, local, nrm, list(names))
         except (KeyError, TypeError, AttributeError, IndexError, ValueError) as exc:
             raise ExportError(f"{asset.path}: cannot add targets to this glTF, it is malformed "
@@ -261,7 +175,7 @@ def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]
     doc["asset"]["generator"] = (f"{doc['asset']['generator']}; {gen}"
                                  if doc["asset"].get("generator") and gen not in
                                  doc["asset"]["generator"] else gen)
-    _prune_empty(doc)
+    prune_empty(doc)
     if binary:
         atomic_write_bytes(out, glb_bytes(doc, blob))
         return [out]
@@ -272,51 +186,7 @@ def write_gltf(asset: Asset, targets: Sequence[np.ndarray], names: Sequence[str]
     return [out, bin_path] if blob else [out]
 
 
-def glb_bytes(doc: dict, blob: bytes) -> bytes:
-    """The GLB container: 12-byte header, space-padded JSON chunk, zero-padded BIN chunk."""
-    js = json.dumps(doc, separators=(",", ":")).encode("utf-8")
-    js += b" " * ((-len(js)) % 4)
-    parts = [struct.pack("<II", len(js), 0x4E4F534A), js]
-    if blob:
-        blob = blob + b"\x00" * ((-len(blob)) % 4)
-        parts += [struct.pack("<II", len(blob), 0x004E4942), blob]
-    body = b"".join(parts)
-    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
-
-
-def _prune_empty(doc: dict) -> None:
-    for key in ("bufferViews", "accessors", "images", "textures", "samplers", "materials",
-                "buffers"):
-        if key in doc and not doc[key]:
-            del doc[key]
-
-
-def _from_input(asset: Asset, sparse: bool = True) -> tuple[dict, _Builder]:
-    """Copy the input JSON; merge all its buffers into one and embed every image."""
-    doc = copy.deepcopy(asset.meta["gltf_json"])
-    buffers: list[bytes] = asset.meta.get("gltf_buffers", [])
-    builder = _Builder(doc, sparse)
-    base = []
-    for i, data in enumerate(buffers):
-        length = int(doc["buffers"][i].get("byteLength", len(data)))
-        base.append(builder.append(data[:length], align=16))
-    for view in doc.get("bufferViews", []):
-        view["byteOffset"] = int(view.get("byteOffset", 0)) + base[view["buffer"]]
-        view["buffer"] = 0
-    for i, (data, mime) in enumerate(asset.meta.get("gltf_images", [])):
-        img = doc["images"][i]
-        if "uri" in img and data is not None:
-            mime = mime or sniff_mime(data) or img.get("mimeType", "")
-            if not mime:
-                log.warning("image %d has an unknown type; keeping its uri", i)
-                continue
-            del img["uri"]
-            img["bufferView"] = builder.view(data)
-            img["mimeType"] = mime
-    return doc, builder
-
-
-def _add_targets_to_input(doc: dict, builder: _Builder, asset: Asset, local: list[np.ndarray],
+def _add_targets_to_input(doc: dict, builder: BufferBuilder, asset: Asset, local: list[np.ndarray],
                           nrm: list[np.ndarray | None], names: list[str]) -> None:
     k = len(names)
     if k == 0:
@@ -360,7 +230,7 @@ def _add_targets_to_input(doc: dict, builder: _Builder, asset: Asset, local: lis
     _pad_weight_animations(doc, builder, asset, touched, k)
 
 
-def _pad_weight_animations(doc: dict, builder: _Builder, asset: Asset, touched: dict[int, int],
+def _pad_weight_animations(doc: dict, builder: BufferBuilder, asset: Asset, touched: dict[int, int],
                            k: int) -> None:
     """Animated morph weights: append k zero columns to each sampler output."""
     nodes = doc.get("nodes", [])
@@ -390,7 +260,7 @@ def _pad_weight_animations(doc: dict, builder: _Builder, asset: Asset, touched: 
             sampler["output"] = done[acc]
 
 
-def _material_json(doc: dict, builder: _Builder, mat: Material, textured: bool) -> int:
+def _material_json(doc: dict, builder: BufferBuilder, mat: Material, textured: bool) -> int:
     pbr: dict[str, Any] = {"baseColorFactor": [float(c) for c in mat.base_color],
                            "metallicFactor": 0.0, "roughnessFactor": 1.0}
     if textured and mat.texture is not None:
@@ -411,7 +281,7 @@ def _material_json(doc: dict, builder: _Builder, mat: Material, textured: bool) 
     return len(doc["materials"]) - 1
 
 
-def _primitive_json(builder: _Builder, positions: np.ndarray, triangles: np.ndarray,
+def _primitive_json(builder: BufferBuilder, positions: np.ndarray, triangles: np.ndarray,
                     uv: np.ndarray | None, normals: np.ndarray | None,
                     colors: np.ndarray | None, what: str) -> dict:
     attrs = {"POSITION": builder.accessor(positions.astype(np.float32), "VEC3", minmax=True)}
@@ -432,13 +302,13 @@ def _primitive_json(builder: _Builder, positions: np.ndarray, triangles: np.ndar
 
 
 def _new_document(asset: Asset, local: list[np.ndarray], nrm: list[np.ndarray | None],
-                  names: list[str], sparse: bool = True) -> tuple[dict, _Builder]:
+                  names: list[str], sparse: bool = True) -> tuple[dict, BufferBuilder]:
     """A fresh document for OBJ/PLY input: one node, one mesh, one primitive per input one."""
     doc: dict[str, Any] = {"asset": {"version": "2.0"}, "scene": 0,
                            "scenes": [{"nodes": [0]}],
                            "nodes": [{"name": asset.path.stem, "mesh": 0}],
                            "meshes": [{"name": asset.path.stem, "primitives": []}]}
-    builder = _Builder(doc, sparse)
+    builder = BufferBuilder(doc, sparse)
     mat_ids: dict[tuple[int, bool], int] = {}
     k = len(names)
     for i, (p, d, nd) in enumerate(zip(asset.primitives, local, nrm)):
@@ -463,7 +333,7 @@ def _new_document(asset: Asset, local: list[np.ndarray], nrm: list[np.ndarray | 
     return doc, builder
 
 
-def _add_extras(doc: dict, builder: _Builder, extras: Sequence[ExtraPrimitive],
+def _add_extras(doc: dict, builder: BufferBuilder, extras: Sequence[ExtraPrimitive],
                 names: list[str]) -> None:
     k = len(names)
     mesh: dict[str, Any] = {"name": "+".join(e.name for e in extras), "primitives": []}

@@ -12,7 +12,8 @@ import io
 
 import numpy as np
 
-from toporig_cli.export.gltf import glb_bytes, vertex_normals
+from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.export.gltf_document import glb_bytes
 
 MAX_TEXTURE_PX = 1024
 """Display textures are downscaled to this size once, so each update resends little."""
