@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
-import tempfile
 from typing import Any
 
 import numpy as np
 
+from toporig_cli.core.files import atomic_open
 from toporig_cli.prior.fit import FIT_REGION, TemplateAnchors
 from toporig_cli.prior.transfer import ict_range
 
@@ -54,13 +53,6 @@ def ict_landmark_anchors(ict: Any, cache: bool = True) -> TemplateAnchors:
     bary = np.where(face[:, None] >= 0, ls.bary, 0.0)
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, face=face, bary=bary)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with atomic_open(path, "wb") as fh:
+            np.savez(fh, face=face, bary=bary)
     return TemplateAnchors.from_faces(tris, face, bary)

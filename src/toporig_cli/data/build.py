@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from toporig_cli.controls import ICT_NAMES, LEARNED
+from toporig_cli.core.files import atomic_write_text
 from toporig_cli.core.weld import WELD_TOLERANCE, merge_coincident
 from toporig_cli.data import identities as idn
 from toporig_cli.data import remesh as rm
@@ -251,10 +252,7 @@ class IdentityBuilder:
                "file": f"samples/{sid}.npz", "num_vertices": int(len(arrays["vertices"])),
                "num_faces": int(len(arrays["faces"])), "sha256": digest,
                "bytes": path.stat().st_size, "seconds": round(seconds, 3), **info}
-        meta = path.with_suffix(".json")
-        tmp = meta.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(rec))
-        os.replace(tmp, meta)
+        atomic_write_text(path.with_suffix(".json"), json.dumps(rec))
         return rec
 
 
@@ -396,8 +394,5 @@ def write_manifest(out: Path, settings: BuildSettings, model: ICTModel, records:
     }
     if transfer_error_file is not None and transfer_error_file.is_file():
         manifest["transfer_error"] = json.loads(transfer_error_file.read_text()).get("summary")
-    path = out / "manifest.json"
-    tmp = out / "manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1))
     return manifest

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -159,14 +157,9 @@ def check_sample(arrays: dict[str, np.ndarray], where: str = "sample") -> None:
 def save_sample(path: Path, arrays: dict[str, np.ndarray]) -> str:
     """Write a sample's (or the template embedding's) arrays atomically; returns the file's
     sha256."""
+    from toporig_cli.core.files import atomic_open
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return digest
+    with atomic_open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    return hashlib.sha256(path.read_bytes()).hexdigest()

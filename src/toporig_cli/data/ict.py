@@ -7,7 +7,6 @@ import json
 import logging
 import os
 import tarfile
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import numpy as np
 from platformdirs import user_cache_dir
 
 from toporig_cli.controls import ICT_NAMES
+from toporig_cli.core.files import atomic_open
 from toporig_cli.errors import DataError
 
 log = logging.getLogger(__name__)
@@ -254,15 +254,8 @@ def load_ict(path: str | os.PathLike | None = None) -> ICTModel:
         log.info("building ICT cache %s", cache)
         arrays = _build_arrays(folder)
         cache_dir.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix=".npz.tmp")
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, cache)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with atomic_open(cache, "wb") as fh:
+            np.savez(fh, **arrays)
     tris, tri_poly = fan_triangulate(arrays["polygons"])
     return ICTModel(
         neutral=arrays["neutral"].astype(np.float64), polygons=arrays["polygons"],

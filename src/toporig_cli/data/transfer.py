@@ -425,8 +425,9 @@ def write_transfer_report(model, out_dir, names: tuple[str, ...], dropped: tuple
                           smooth_iters: int = 2) -> dict:
     """Measure and write ``transfer_error.md`` and ``transfer_error.json`` into ``out_dir``."""
     import json
-    import os
     from pathlib import Path
+
+    from toporig_cli.core.files import atomic_write_text
 
     out_dir = Path(out_dir)
     stats = measure_transfer_error(model, names, identities, seed, ops, target_vertices,
@@ -437,7 +438,5 @@ def write_transfer_report(model, out_dir, names: tuple[str, ...], dropped: tuple
     md, record = transfer_report(stats, dropped, settings)
     for name, text in (("transfer_error.md", md), ("transfer_error.json",
                                                    json.dumps(record, indent=1))):
-        tmp = out_dir / (name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out_dir / name)
+        atomic_write_text(out_dir / name, text)
     return record
