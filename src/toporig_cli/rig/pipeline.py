@@ -289,7 +289,7 @@ def _oral(asset: Asset, mesh: WeldedMesh, lm: LandmarkSet, eyes: list[Eye],
         return none
     if oral is None:
         return none
-    keep = np.isin(oral.vertices, np.setdiff1d(oral.vertices, eye_ids))
+    keep = ~np.isin(oral.vertices, eye_ids)
     return oral, oral.vertices[keep], oral.jaw_weight[keep]
 
 
