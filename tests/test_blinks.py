@@ -60,7 +60,7 @@ def test_lengthened_blinks_keep_the_lids_off_the_eyeballs() -> None:
     """The whole rig on the cartoon: at full weight no lid vertex that was outside its
     eyeball ends inside it (the eye's surface ray-cast, cornea included)."""
     pytest.importorskip("mediapipe")
-    from toporig_cli.rig.gaze import find_eyes
+    from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.lid_follow import lid_penetration
     from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
@@ -82,7 +82,7 @@ def cartoon_blinks():
     pytest.importorskip("mediapipe")
     from toporig_cli.landmarks.render import frame_mesh
     from toporig_cli.rig.cavity import EYE_LOOPS
-    from toporig_cli.rig.gaze import find_eyes
+    from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
     res = rig_asset(load_asset(EXAMPLES / "cartoon.glb"), None,
@@ -166,7 +166,7 @@ def test_blink_recess_keeps_a_sweeping_lid_outside_a_round_eye() -> None:
     depth is gone; a short sweep, whose chord clears the eye, gets none."""
     import trimesh
 
-    from toporig_cli.rig.gaze import Eye
+    from toporig_cli.rig.eyes import Eye
     from toporig_cli.rig.lid_follow import RECESS_WEIGHTS, blink_recess
 
     ball = trimesh.creation.icosphere(4)

@@ -1,4 +1,4 @@
-"""rig/gaze.py: sphere fit, the App. C rotation, eye finding on ICT, inserted eyeballs;
+"""rig/eyes.py and rig/gaze.py: sphere fit, the App. C rotation, eye finding on ICT, inserted eyeballs;
 rig/lid_follow.py: ICT's eyeLook lids scaled to the applied angle, kept out of the eye."""
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from toporig_cli.controls import GAZE
 from toporig_cli.core.asset import Asset, Primitive
 from toporig_cli.core.weld import weld
 from toporig_cli.landmarks.schema import LandmarkSet
-from toporig_cli.rig.gaze import (DEFAULT_GAZE_MAX_DEG, eye_gaze_targets, find_eyes,
-                                  gaze_targets, parse_gaze_max_deg)
+from toporig_cli.rig.eyes import find_eyes
+from toporig_cli.rig.gaze import (DEFAULT_GAZE_MAX_DEG, eye_gaze_targets, gaze_targets,
+                                  parse_gaze_max_deg)
 from toporig_cli.rig.lid_follow import ICT_EYELOOK_DEG, lid_follow_targets, lid_penetration
 from toporig_cli.rig.shapes import uv_sphere
 from toporig_cli.rig.spheres import fit_sphere, gaze_rotation, rotation_between
@@ -205,7 +206,7 @@ def test_source_iris_colors_from_vertex_colors():
                      head_height=1.0)
     lm.face[[468, 469]] = 0
     lm.bary[[468, 469]] = [1 / 3, 1 / 3, 1 / 3]
-    from toporig_cli.rig.gaze import source_iris_colors
+    from toporig_cli.rig.eyes import source_iris_colors
     got = source_iris_colors({"vertex_colors": vc}, faces, lm)
     assert list(got) == [0] and np.allclose(got[0], (1, 0, 0, 1))
 

@@ -22,7 +22,8 @@ from toporig_cli.landmarks.schema import LandmarkSet, evaluate_anchors
 from toporig_cli.rig.cavity import EYE_LOOPS, INNER_LIP_LOOP, Skin, boundary_loops, mouth_hole
 from toporig_cli.rig.eyeball import (IRIS_ANGLE_DEG, PUPIL_ANGLE_DEG, eye_holes, eyeball_mesh,
                                      socket_opening)
-from toporig_cli.rig.gaze import eye_gaze_targets, find_eyes
+from toporig_cli.rig.eyes import find_eyes
+from toporig_cli.rig.gaze import eye_gaze_targets
 from toporig_cli.rig.mouth import JAW_CONTROLS
 from toporig_cli.rig.preview import neutral_difference
 from toporig_cli.rig.procedural_mouth import build_inner_mouth, head_axes, mouth_frame

@@ -215,7 +215,7 @@ def _held_eyes(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.
     """``deltas`` with the eyes held as ``rig`` holds them, where the head has rig inputs."""
     if head.rig_inputs is None:
         return deltas
-    from toporig_cli.rig.gaze import find_eyes
+    from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.lid_follow import hold_eyes
 
     mesh, lm = head.rig_inputs

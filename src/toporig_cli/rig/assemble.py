@@ -27,7 +27,7 @@ from toporig_cli.core.weld import WeldedMesh
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig import gaze as gz
 from toporig_cli.rig import mouth as mo
-from toporig_cli.rig.gaze import Eye
+from toporig_cli.rig.eyes import Eye
 from toporig_cli.rig.lid_follow import lid_follow_targets
 from toporig_cli.rig.targets import ExtraPrimitive
 
@@ -37,7 +37,7 @@ class HeadParts:
     """What the rig found on a head and added to it.
 
     Attributes:
-        eyes: ``rig.gaze.Eye`` per eye found (their added parts in ``Eye.extras``).
+        eyes: ``rig.eyes.Eye`` per eye found (their added parts in ``Eye.extras``).
         eye_ids: welded vertices of every eye.
         oral: the input's own teeth/tongue/bag (``rig.mouth.find_oral_geometry``), or None.
         oral_ids: its welded vertices (eye vertices left out).

@@ -28,7 +28,7 @@ INNER_LIP_LOOP = (78, 191, 80, 81, 82, 13, 312, 311, 310, 415, 308, 324, 318, 40
 EYE_LOOPS = ((33, 246, 161, 160, 159, 158, 157, 173, 133, 155, 154, 153, 145, 144, 163, 7),
              (263, 466, 388, 387, 386, 385, 384, 398, 362, 382, 381, 380, 374, 373, 390, 249))
 """MediaPipe's inner-lip and lid-margin loops, in order (FACEMESH_LIPS / RIGHT_EYE / LEFT_EYE;
-``EYE_LOOPS[k]`` belongs to ``rig.gaze.EYE_LANDMARKS[k]``): the openings of the face."""
+``EYE_LOOPS[k]`` belongs to ``rig.eyes.EYE_LANDMARKS[k]``): the openings of the face."""
 OUTER_LIP_FOR_INNER = dict(zip(INNER_LIP_LOOP, (61, 185, 40, 39, 37, 0, 267, 269, 270, 409, 291,
                                                 375, 321, 405, 314, 17, 84, 181, 91, 146)))
 """The outer-lip landmark across the red of the lip from each inner-lip one."""

@@ -28,7 +28,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from toporig_cli.rig.gaze import DEFAULT_GAZE_MAX_DEG, Eye, gaze_targets
+from toporig_cli.rig.eyes import Eye
+from toporig_cli.rig.gaze import DEFAULT_GAZE_MAX_DEG, gaze_targets
 
 ICT_EYELOOK_DEG = 25.0
 """The gaze angle ICT's eyeLook shapes stand for at weight 1. ICT moves no eyeball vertex in
@@ -130,7 +131,7 @@ def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     Args:
         skin_deltas: {"eyeLookDown_L": (V, 3), ...} ICT's eyeLook deltas carried onto the head
             (at ICT's angle ``ict_deg``); missing controls get no skin motion.
-        eyes: the head's eyes (``gaze.find_eyes``); each control's lids are kept out of the
+        eyes: the head's eyes (``rig.eyes.find_eyes``); each control's lids are kept out of the
             eye on its side, turned as ``gaze.gaze_targets`` turns it.
         vertices: (V, 3) welded neutral positions.
         up, forward: (3,) head axes.

@@ -10,7 +10,7 @@ Stages (each timed into ``RigResult.timings``):
 2. ``landmarks``: MediaPipe detection (``landmarks.pipeline``), or a user file re-anchored onto
    the welded surface by closest point (``landmarks.user_file``).
 3. ``eyes``: eye components and sphere fits, inserted eyeballs where an eye is fused, missing or
-   an empty socket (``rig.gaze.find_eyes``, ``rig.eyeball``), shrunk or set back until no point
+   an empty socket (``rig.eyes.find_eyes``, ``rig.eyeball``), shrunk or set back until no point
    of it shows in front of the skin at neutral (``rig.cavity``), or left out.
 4. ``mouth_detect``: the input's own teeth/tongue/mouth bag (``rig.mouth.find_oral_geometry``).
 5. ``prior`` (+ ``features``, ``network``): the 45 expression controls. The default model
@@ -62,7 +62,7 @@ from toporig_cli.rig.targets import ExtraPrimitive, RigResult
 
 if TYPE_CHECKING:
     from toporig_cli.rig.assemble import HeadParts, JawMotion
-    from toporig_cli.rig.gaze import Eye
+    from toporig_cli.rig.eyes import Eye
     from toporig_cli.rig.mouth import OralParts
 
 log = logging.getLogger(__name__)
@@ -252,16 +252,16 @@ def _landmarks(asset: Asset, mesh: WeldedMesh, given: LandmarkSet | None, opts: 
 
 def _eyes(asset: Asset, mesh: WeldedMesh, lm: LandmarkSet, info: dict
           ) -> tuple[list[Eye], np.ndarray]:
-    """The head's eyes, with eyeballs inserted where needed (``rig.gaze.find_eyes``; found
+    """The head's eyes, with eyeballs inserted where needed (``rig.eyes.find_eyes``; found
     even without gaze targets: they must stay rigid), and all their welded vertices; recorded
     in ``info["eyes"]``."""
     from toporig_cli.landmarks.pipeline import asset_shading
-    from toporig_cli.rig import gaze as gz
+    from toporig_cli.rig.eyes import find_eyes, source_iris_colors
 
     eyes: list = []
     try:
-        colors = gz.source_iris_colors(asset_shading(asset, mesh), mesh.faces, lm)
-        eyes = gz.find_eyes(mesh, lm, source_colors=colors)
+        colors = source_iris_colors(asset_shading(asset, mesh), mesh.faces, lm)
+        eyes = find_eyes(mesh, lm, source_colors=colors)
     except LandmarkError as exc:
         log.warning("%s: no eyes: %s", asset.path, exc)
     eye_ids = (np.unique(np.concatenate([e.vertices for e in eyes])).astype(np.int64)

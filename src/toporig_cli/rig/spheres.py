@@ -1,4 +1,4 @@
-"""Sphere fit and the gaze rotation of App. C (pure math, used by ``rig.gaze``).
+"""Sphere fit and the gaze rotation of App. C (pure math, used by ``rig.eyes`` and ``rig.gaze``).
 
 Dimension letters: n points.
 """

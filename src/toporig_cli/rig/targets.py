@@ -3,7 +3,7 @@
 Dimension letters: K targets, V welded vertices, N vertices of one added part, F its triangles.
 
 ``ExtraPrimitive`` is the one definition of an added part (inserted eyeball, sclera backing,
-inner mouth pieces), used by ``rig.gaze``, ``rig.procedural_mouth`` and ``export.gltf``.
+inner mouth pieces), used by ``rig.eyes``, ``rig.procedural_mouth`` and ``export.gltf``.
 """
 
 from __future__ import annotations
