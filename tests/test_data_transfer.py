@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from toporig_cli.data import transfer as tr
+from toporig_cli.data import transfer_error
 from toporig_cli.prior import surface
 from toporig_cli.data.ict import load_ict
 
@@ -37,13 +38,14 @@ def test_transfer_error_on_known_case_is_bounded(ict_dir):
     from toporig_cli.controls import LEARNED, STREAM2_DROPPED
 
     model = load_ict(ict_dir)
-    st = tr.measure_transfer_error(model, LEARNED, num_identities=1, ops=("decimate",))
+    st = transfer_error.measure_transfer_error(model, LEARNED, num_identities=1,
+                                               ops=("decimate",))
     kept = np.array([n not in STREAM2_DROPPED for n in LEARNED])
     assert st.mean_mm[kept].max() < 0.5 and st.p95_mm[kept].max() < 1.5
     assert st.relative[kept].max() < 0.2
     assert st.mean_mm[~kept].max() < 0.6 and st.relative[~kept].max() < 0.5
     assert st.relative.mean() < st.naive_relative.mean()
-    assert set(tr.select_unreliable(st, 4)) <= set(STREAM2_DROPPED) | {"eyeSquint_L",
+    assert set(transfer_error.select_unreliable(st, 4)) <= set(STREAM2_DROPPED) | {"eyeSquint_L",
                                                                       "eyeSquint_R"}
 
 

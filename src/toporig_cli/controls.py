@@ -93,8 +93,9 @@ REFINEMENT: tuple[str, ...] = tuple(ICT_NAMES[au] for au in (24, 25, 26, 27, 28,
 
 STREAM2_DROPPED: tuple[str, ...] = ("eyeBlink_L", "eyeBlink_R", "eyeWide_L", "eyeWide_R")
 """Controls left out of the transferred (remeshed) stream: their transferred targets are
-unreliable (measured by ``data.transfer.measure_transfer_error``: 28-48% relative error against
-the known answer, against under 10% for most controls; the thin lids mix across the eye opening)."""
+unreliable (measured by ``data.transfer_error.measure_transfer_error``: 28-48% relative error
+against the known answer, against under 10% for most controls; the thin lids mix across the eye
+opening)."""
 
 ARKIT_NAMES: tuple[str, ...] = (
     "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",

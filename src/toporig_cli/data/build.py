@@ -38,6 +38,7 @@ from toporig_cli.core.weld import WELD_TOLERANCE, merge_coincident
 from toporig_cli.data import identities as idn
 from toporig_cli.data import remesh as rm
 from toporig_cli.data import transfer as tr
+from toporig_cli.data.transfer_error import write_transfer_report
 from toporig_cli.data import variants as var
 from toporig_cli.data.dataset import FORMAT, check_sample, save_sample
 from toporig_cli.data.ict import ICTModel, load_ict
@@ -349,8 +350,8 @@ def build_dataset(ict: str | os.PathLike | None, out: Path, settings: BuildSetti
     if settings.transfer_error_identities > 0 and not te.is_file():
         if on_progress:
             on_progress(done, len(ids), "measuring transfer error")
-        tr.write_transfer_report(model, out, LEARNED, dropped,
-                                 identities=settings.transfer_error_identities)
+        write_transfer_report(model, out, LEARNED, dropped,
+                              identities=settings.transfer_error_identities)
     transfer_error_file = te if te.is_file() else transfer_error_file
     manifest = write_manifest(out, settings, model, records, failures, dropped,
                               time.perf_counter() - t_start, transfer_error_file)
