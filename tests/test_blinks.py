@@ -80,7 +80,7 @@ def test_lengthened_blinks_keep_the_lids_off_the_eyeballs() -> None:
 def cartoon_blinks():
     """The cartoon's two blinks as `rig` ships them, and per eye a front-view camera's rays."""
     pytest.importorskip("mediapipe")
-    from toporig_cli.landmarks.render import frame_mesh
+    from toporig_cli.landmarks.camera import frame_mesh
     from toporig_cli.rig.cavity import EYE_LOOPS
     from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.pipeline import RigOptions, rig_asset

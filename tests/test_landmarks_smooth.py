@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from toporig_cli.landmarks.render import Camera, RayTarget, render
+from toporig_cli.landmarks.camera import Camera
+from toporig_cli.landmarks.render import RayTarget, render
 from toporig_cli.landmarks.smooth import SMOOTH_BELOW, loop_subdivide
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from toporig_cli.errors import InputError
-from toporig_cli.landmarks.render import (Camera, RayTarget, frame_mesh, head_frame, render,
-                                          render_heatmap_colors, sample_texture)
+from toporig_cli.landmarks.camera import Camera, frame_mesh, head_frame
+from toporig_cli.landmarks.render import RayTarget, render, render_heatmap_colors, sample_texture
 
 # a unit square in the z = 0 plane, facing +z, as two triangles
 QUAD_V = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])

@@ -27,7 +27,8 @@ from toporig_cli.core.files import atomic_write_bytes, atomic_write_text
 from toporig_cli.data.dataset import DataDir, Sample
 from toporig_cli.errors import DataError
 from toporig_cli.landmarks.pipeline import decode_image, encode_png
-from toporig_cli.landmarks.render import Camera, RayTarget, frame_mesh, render
+from toporig_cli.landmarks.camera import Camera, frame_mesh
+from toporig_cli.landmarks.render import RayTarget, render
 
 IMAGE_SIZE = 512
 FACE_MARGIN = 1.5

@@ -204,7 +204,7 @@ def check_rig(rig: LoadedRig, controls: Sequence[str] | None = None,
               on_target: Callable[[str], None] | None = None) -> CheckReport:
     """Render and classify the neutral and each selected target, framed on the face; see the
     module docstring for the rule. ``on_target(name)`` is called after each target."""
-    from toporig_cli.landmarks.render import frame_mesh
+    from toporig_cli.landmarks.camera import frame_mesh
 
     lm = rig.landmarks
     cam = frame_mesh(rig.vertices, lm.up, lm.forward, width=RENDER_SIZE, height=RENDER_SIZE,

@@ -239,7 +239,7 @@ def semantic_check(vertices: np.ndarray, faces: np.ndarray, up: np.ndarray, forw
         "face": False when the classifier finds no face on the neutral}.
     """
     from toporig_cli.eval.check import check_targets
-    from toporig_cli.landmarks.render import frame_mesh
+    from toporig_cli.landmarks.camera import frame_mesh
 
     cam = frame_mesh(vertices, up, forward, width=size, height=size)
     names = list(targets)

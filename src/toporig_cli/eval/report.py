@@ -133,7 +133,8 @@ def sample_map_image(maps: list[ErrorMap], size: int = 256,
                      vmax: float = MAP_SCALE_MM) -> np.ndarray:
     """(H, W, 3) uint8 grid for one sample: a row per control, columns reference |d| then each
     method's per-vertex error, frontal view, one shared 0-``vmax`` mm scale."""
-    from toporig_cli.landmarks.render import RayTarget, frame_mesh, render, render_heatmap_colors
+    from toporig_cli.landmarks.camera import frame_mesh
+    from toporig_cli.landmarks.render import RayTarget, render, render_heatmap_colors
 
     first = maps[0]
     target = RayTarget(first.vertices, first.faces)

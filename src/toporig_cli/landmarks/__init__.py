@@ -11,8 +11,8 @@ from toporig_cli.landmarks.detect import (FaceDetector, detect_blendshapes,
                                           detect_image_landmarks, template_landmarks)
 from toporig_cli.landmarks.pipeline import (LandmarkDetection, detect_landmarks,
                                             detect_landmarks_full)
-from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh,
-                                          render, render_heatmap_colors)
+from toporig_cli.landmarks.camera import Camera, frame_mesh
+from toporig_cli.landmarks.render import RayTarget, RenderResult, render, render_heatmap_colors
 from toporig_cli.landmarks.schema import (FORMAT, NUM_LANDMARKS, LandmarkSet,
                                           evaluate_anchors, load_landmarks_file)
 

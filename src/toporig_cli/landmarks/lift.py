@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toporig_cli.landmarks.render import Camera, RayTarget
+from toporig_cli.landmarks.camera import Camera
+from toporig_cli.landmarks.render import RayTarget
 
 GRAZING_COS = 0.08
 """Hits whose |cos(ray, normal)| is below this are treated as misses."""

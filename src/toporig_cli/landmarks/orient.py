@@ -38,8 +38,8 @@ import numpy as np
 from toporig_cli.landmarks.detect import FaceDetector, shared_detector
 from toporig_cli.landmarks.fit import MIN_FIT_POINTS, FitScore, score_landmarks
 from toporig_cli.landmarks.lift import lift_pixels
-from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh, head_frame,
-                                          render, shade)
+from toporig_cli.landmarks.camera import Camera, frame_mesh, head_frame
+from toporig_cli.landmarks.render import RayTarget, RenderResult, render, shade
 from toporig_cli.landmarks.shading import STYLES
 
 log = logging.getLogger(__name__)

@@ -36,8 +36,8 @@ from toporig_cli.landmarks.lift import Lift, combine_views, lift_pixels, side_el
 from toporig_cli.landmarks.fit import score_landmarks
 from toporig_cli.landmarks.orient import (MAX_RESIDUAL, SMALL_FACE_CROPS, detect_cropped,
                                           find_orientation, styled)
-from toporig_cli.landmarks.render import (Camera, RayTarget, RenderResult, frame_mesh, head_frame,
-                                          render, shade)
+from toporig_cli.landmarks.camera import Camera, frame_mesh, head_frame
+from toporig_cli.landmarks.render import RayTarget, RenderResult, render, shade
 from toporig_cli.landmarks.schema import NUM_LANDMARKS, LandmarkSet
 from toporig_cli.landmarks.shading import STYLES
 

@@ -10,7 +10,8 @@ import numpy as np
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.orient import AXES, axis_name
 from toporig_cli.landmarks.pipeline import LandmarkDetection
-from toporig_cli.landmarks.render import RayTarget, frame_mesh, head_frame, render
+from toporig_cli.landmarks.camera import frame_mesh, head_frame
+from toporig_cli.landmarks.render import RayTarget, render
 from toporig_cli.landmarks.schema import LandmarkSet
 
 

@@ -15,7 +15,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from toporig_cli.landmarks.render import (DEFAULT_BASE_COLOR, RayTarget, frame_mesh, render,
+from toporig_cli.landmarks.camera import frame_mesh
+from toporig_cli.landmarks.render import (DEFAULT_BASE_COLOR, RayTarget, render,
                                           render_heatmap_colors)
 from toporig_cli.rig.cavity import EYE_LOOPS, INNER_LIP_LOOP, landmark_loop
 
