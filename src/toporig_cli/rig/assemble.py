@@ -85,7 +85,7 @@ def assemble_targets(names: Sequence[str], sources: Sequence[tuple[str, ...]],
     """Every name's deltas (see the module docstring).
 
     ``learned`` (C, V, 3) are the deltas of ``controls``; ``recess`` maps a blink to (eye
-    index, (3,) shift) (``rig.lid_follow.blink_recesses``); ``gaze_skin`` the prior's eyeLook
+    index, (3,) shift) (``rig.blink_recess.blink_recesses``); ``gaze_skin`` the prior's eyeLook
     skin motion ({} for rigid eyeballs). Sets ``info["gaze"]`` (and ``info["tongueOut"]`` when
     there is no tongue to move)."""
     row = {c: i for i, c in enumerate(controls)}

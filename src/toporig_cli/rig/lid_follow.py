@@ -8,11 +8,8 @@ the turned eye at full weight: offenders are pushed out radially to the eye's su
 A shut blink wraps its lid over the still eye instead (``blink_clear_of_eyes``): every lid
 vertex, and the margin tucked against the eyeball at neutral where no lid skin covers it when
 shut, ends outside the eye's ray-cast surface, the push spread smoothly over the lid, so no
-cornea bulge shows through a hole in it. A morph target moves the lid along a straight line,
-which cuts through the round eye halfway down; so a blink also draws its eye back along the
-eye's axis, rigidly, by about as little as takes the lid out of the eye at the in-between
-weights (``blink_recess``; at most ``RECESS_MAX``), as a real globe retracts a millimetre or
-two when the lids close.
+cornea bulge shows through a hole in it. Drawing a blink's eye back at the in-between weights
+is ``rig.blink_recess``.
 
 The eye's surface in a direction w from its centre is the largest distance among the eye's
 points (its welded layers and added parts) whose directions are nearest w (``SURFACE_K``), so
@@ -54,18 +51,9 @@ occlusion layer) and are not pushed out of a turned eye."""
 TUCKED = 0.1
 """A blinking lid's vertices as deep as this (in radii) inside the eye at neutral are its margin
 tucked against the eyeball: wrapped over the eye when the shut lid leaves them uncovered
-(``_exposed``), left behind the lid skin otherwise (a lining); deeper ones are behind the eye."""
+(``exposed``), left behind the lid skin otherwise (a lining); deeper ones are behind the eye."""
 WRAP_PASSES = 4
 """Passes spreading a blink's push over the lid (``_shrink_wrap``); each reaches one ring."""
-RECESS_MAX = 0.4
-RECESS_STEP = 0.025
-"""A blink draws its eye back along the eye's axis by up to ``RECESS_MAX`` radii at full weight,
-in ``RECESS_STEP`` steps (``blink_recess``)."""
-RECESS_WEIGHTS = np.linspace(0.1, 0.9, 9)
-"""Blink weights at which the lid is checked against the drawn-back eye."""
-RECESS_SLACK = 0.05
-"""The recess is the smallest step whose total lid depth in the eye is within this fraction of
-the deepest step's (more recess than that buys almost nothing)."""
 
 
 def _surface(points: np.ndarray, center: np.ndarray):
@@ -99,7 +87,7 @@ def eye_triangles(eye: Eye, faces: np.ndarray, num_vertices: int) -> np.ndarray:
     return np.concatenate(tris)
 
 
-def _ray_surface(points: np.ndarray, tris: np.ndarray, center: np.ndarray):
+def ray_cast_surface(points: np.ndarray, tris: np.ndarray, center: np.ndarray):
     """The eye's outermost surface distance from ``center`` in unit directions, by rays cast
     inward from outside the eye onto its triangles (exact where ``_surface``'s nearest-direction
     maximum smears a cornea bulge over the lids beside it); ``_surface`` where a ray misses."""
@@ -143,7 +131,7 @@ def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     """
     limits = {**DEFAULT_GAZE_MAX_DEG, **(max_deg or {})}
     v = np.asarray(vertices, float)
-    still_ids = _still(eyes, rigid)
+    still_ids = still_ids_of(eyes, rigid)
     by_side = {e.suffix: e for e in eyes}
     out = {}
     for name, delta in skin_deltas.items():
@@ -164,7 +152,7 @@ def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
     off its eyeball (``blink_clear_of_eyes``)."""
     if not eyes:
         return
-    learned[:, _still(eyes, None)] = 0.0
+    learned[:, still_ids_of(eyes, None)] = 0.0
     row = {c: i for i, c in enumerate(controls)}
     blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
     for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid).items():
@@ -179,7 +167,7 @@ def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     a blink lengthened for wide eyes (``prior.lids``) must not bring the eyeball, or a cornea
     bulge, through the lid."""
     v = np.asarray(vertices, float)
-    still_ids = _still(eyes, rigid)
+    still_ids = still_ids_of(eyes, rigid)
     by_side = {e.suffix: e for e in eyes}
     out = {}
     for name, delta in deltas.items():
@@ -191,75 +179,8 @@ def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     return out
 
 
-def blink_recesses(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
-                   vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None
-                   ) -> dict[str, tuple[int, np.ndarray]]:
-    """{blink control: (index into ``eyes``, (3,) rigid translation of that eye at full
-    weight)} for the blinks among ``controls`` of the learned targets (K, V, 3), after
-    ``hold_eyes``; blinks that need no recess are left out."""
-    row = {c: i for i, c in enumerate(controls)}
-    still_ids = _still(eyes, rigid)
-    out = {}
-    for e_i, eye in enumerate(eyes):
-        name = "eyeBlink" + eye.suffix
-        if name in row:
-            shift = blink_recess(learned[row[name]], eye, vertices, faces, still_ids)
-            if shift.any():
-                out[name] = (e_i, shift)
-    return out
-
-
-def blink_recess(delta: np.ndarray, eye: Eye, vertices: np.ndarray, faces: np.ndarray,
-                 still_ids: np.ndarray) -> np.ndarray:
-    """(3,) how far a blink's still eye is drawn back at full weight, so its lid's straight
-    path (``delta`` (V, 3)) goes (all but ``RECESS_SLACK`` of the way, within ``RECESS_MAX``)
-    no deeper into it than allowed at ``RECESS_WEIGHTS``: a lid vertex outside the
-    eye at neutral must stay outside; a margin tucked inside that the shut lid leaves uncovered
-    (``_exposed``) may be no deeper than its neutral depth shrunk linearly to zero at the shut
-    weight (a lining the shut lid covers does not count). Only lid in front of the eye's
-    equator counts: drawing the eye back takes it into the socket behind, which no one sees.
-    Zero when the path clears the still eye."""
-    v = np.asarray(vertices, float)
-    c, r = eye.center, eye.radius
-    pts = eye_points(eye, v)
-    axis = np.asarray(eye.iris_center, float) - c
-    if len(pts) < 4 or not np.linalg.norm(axis) > 1e-9 * r:
-        return np.zeros(3)
-    axis /= np.linalg.norm(axis)
-    radius = _ray_surface(pts, eye_triangles(eye, faces, len(v)), c)
-    cand = np.setdiff1d(np.flatnonzero(np.linalg.norm(v - c, axis=1) < NEIGHBOURHOOD * r),
-                        still_ids)
-    d = np.asarray(delta, float)[cand]
-    moving = (np.linalg.norm(d, axis=1) > 1e-3 * r) & ((v[cand] - c) @ axis > 0.0)
-    rel0, d = v[cand[moving]] - c, d[moving]
-    if not len(rel0):
-        return np.zeros(3)
-    n0 = np.linalg.norm(rel0, axis=1)
-    depth0 = radius(rel0 / n0[:, None]) - n0
-    keep = depth0 <= TUCKED * r
-    tucked = keep & (depth0 > INSIDE_TOLERANCE * r)
-    ids = cand[moving][tucked]
-    shut = rel0[tucked] + d[tucked]
-    keep[tucked] = _exposed(v + np.asarray(delta, float), faces, ids,
-                            shut / np.maximum(np.linalg.norm(shut, axis=1), 1e-12)[:, None], r)
-    rel0, d, depth0 = rel0[keep], d[keep], np.maximum(depth0[keep], 0.0)
-    steps = np.arange(0.0, RECESS_MAX + 1e-9, RECESS_STEP) * r
-    w = RECESS_WEIGHTS
-    # lid positions relative to the drawn-back centre: (steps, weights, n, 3)
-    rel = (rel0[None, None] + w[None, :, None, None] * d[None, None]
-           + (steps[:, None] * w[None, :])[:, :, None, None] * axis)
-    dist = np.linalg.norm(rel, axis=-1)
-    depth = radius((rel / np.maximum(dist, 1e-12)[..., None]).reshape(-1, 3)).reshape(
-        dist.shape) - dist
-    allowed = (1.0 - w)[None, :, None] * depth0[None, None]
-    total = np.maximum(depth - allowed, 0.0).sum(axis=(1, 2))
-    if not total[0] > 0:
-        return np.zeros(3)
-    best = int(np.flatnonzero(total <= total.min() + RECESS_SLACK * (total[0] - total.min()))[0])
-    return -steps[best] * axis
-
-
-def _still(eyes: Sequence[Eye], rigid: np.ndarray | None) -> np.ndarray:
+def still_ids_of(eyes: Sequence[Eye], rigid: np.ndarray | None) -> np.ndarray:
+    """Sorted welded ids that get no skin motion: every eye's vertices and ``rigid``."""
     still = [e.vertices for e in eyes] + ([np.asarray(rigid, np.int64)] if rigid is not None
                                           else [])
     return np.unique(np.concatenate(still)).astype(np.int64) if still else np.zeros(0, np.int64)
@@ -280,13 +201,13 @@ def _clearance(d: np.ndarray, eye: Eye, v: np.ndarray, turn: np.ndarray,
     """Candidate lid vertices near the eye (n,), their unit directions after the motion (n, 3),
     their gaps to the eye's surface at neutral and to the eye moved by ``turn`` (m, 3) after
     it (n,) each, and the moved surface's radius function; with the eye's triangles ``tris``
-    (``eye_triangles``) the surface is ray-cast (``_ray_surface``)."""
+    (``eye_triangles``) the surface is ray-cast (``ray_cast_surface``)."""
     c, r = eye.center, eye.radius
     pts = eye_points(eye, v)
     if tris is None:
         neutral, turned = _surface(pts, c), _surface(pts + turn, c)
     else:
-        neutral, turned = _ray_surface(pts, tris, c), _ray_surface(pts + turn, tris, c)
+        neutral, turned = ray_cast_surface(pts, tris, c), ray_cast_surface(pts + turn, tris, c)
     cand = np.setdiff1d(np.flatnonzero(np.linalg.norm(v - c, axis=1) < NEIGHBOURHOOD * r),
                         still_ids)
     rel0 = v[cand] - c
@@ -310,7 +231,7 @@ def _push_out(d: np.ndarray, eye: Eye, v: np.ndarray, turn: np.ndarray,
     if faces is not None:
         r = eye.radius
         tucked = (gap0 < -INSIDE_TOLERANCE * r) & (gap0 >= -TUCKED * r)
-        tucked[tucked] = _exposed(v + d, faces, cand[tucked], w1[tucked], r)
+        tucked[tucked] = exposed(v + d, faces, cand[tucked], w1[tucked], r)
         lid = cand[(gap0 >= -INSIDE_TOLERANCE * r) | tucked]
         _shrink_wrap(d, eye, v, lid, turned, faces)
         _push_triangles(d, eye, v, lid, turned, faces)
@@ -322,7 +243,7 @@ def _push_out(d: np.ndarray, eye: Eye, v: np.ndarray, turn: np.ndarray,
         d[cand[bad]] = target - v[cand[bad]]
 
 
-def _exposed(moved: np.ndarray, faces: np.ndarray, ids: np.ndarray, dirs: np.ndarray,
+def exposed(moved: np.ndarray, faces: np.ndarray, ids: np.ndarray, dirs: np.ndarray,
              radius: float) -> np.ndarray:
     """(n,) bool: which of the vertices ``ids`` of the ``moved`` (V, 3) skin have no skin over
     them along their unit directions from the eye's centre ``dirs`` (n, 3) within one eyeball

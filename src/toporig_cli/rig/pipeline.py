@@ -22,7 +22,7 @@ Stages (each timed into ``RigResult.timings``):
    network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
    eyeball (``rig.lid_follow.hold_eyes``), and a blink draws its eyeball back rigidly by about
    as little as takes the lid's straight path out of it at the in-between weights
-   (``rig.lid_follow.blink_recess``); gaze = rigid rotations about each
+   (``rig.blink_recess``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
@@ -177,7 +177,8 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     """
     from toporig_cli.rig import mouth as mo
     from toporig_cli.rig.assemble import HeadParts, assemble_targets
-    from toporig_cli.rig.lid_follow import blink_recesses, hold_eyes
+    from toporig_cli.rig.blink_recess import blink_recesses
+    from toporig_cli.rig.lid_follow import hold_eyes
 
     opts = options or RigOptions()
     if net is None or isinstance(net, (str, Path)):

@@ -1,0 +1,97 @@
+"""A blink draws its eye back: a morph target moves the lid along a straight line, which cuts
+through the round eye halfway down; so a blink also draws its eye back along the eye's axis,
+rigidly, by about as little as takes the lid out of the eye at the in-between weights (at most
+``RECESS_MAX``), as a real globe retracts a millimetre or two when the lids close. The shut lid
+itself is wrapped over the still eye by ``rig.lid_follow.blink_clear_of_eyes``.
+
+Dimension letters: K controls, V welded vertices, n candidate lid vertices.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from toporig_cli.rig.eyes import Eye
+from toporig_cli.rig.lid_follow import (INSIDE_TOLERANCE, NEIGHBOURHOOD, TUCKED, exposed,
+                                        eye_points, eye_triangles, ray_cast_surface,
+                                        still_ids_of)
+
+RECESS_MAX = 0.4
+RECESS_STEP = 0.025
+"""A blink draws its eye back along the eye's axis by up to ``RECESS_MAX`` radii at full weight,
+in ``RECESS_STEP`` steps (``blink_recess``)."""
+RECESS_WEIGHTS = np.linspace(0.1, 0.9, 9)
+"""Blink weights at which the lid is checked against the drawn-back eye."""
+RECESS_SLACK = 0.05
+"""The recess is the smallest step whose total lid depth in the eye is within this fraction of
+the deepest step's (more recess than that buys almost nothing)."""
+
+
+def blink_recesses(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
+                   vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None
+                   ) -> dict[str, tuple[int, np.ndarray]]:
+    """{blink control: (index into ``eyes``, (3,) rigid translation of that eye at full
+    weight)} for the blinks among ``controls`` of the learned targets (K, V, 3), after
+    ``hold_eyes``; blinks that need no recess are left out."""
+    row = {c: i for i, c in enumerate(controls)}
+    still_ids = still_ids_of(eyes, rigid)
+    out = {}
+    for e_i, eye in enumerate(eyes):
+        name = "eyeBlink" + eye.suffix
+        if name in row:
+            shift = blink_recess(learned[row[name]], eye, vertices, faces, still_ids)
+            if shift.any():
+                out[name] = (e_i, shift)
+    return out
+
+
+def blink_recess(delta: np.ndarray, eye: Eye, vertices: np.ndarray, faces: np.ndarray,
+                 still_ids: np.ndarray) -> np.ndarray:
+    """(3,) how far a blink's still eye is drawn back at full weight, so its lid's straight
+    path (``delta`` (V, 3)) goes (all but ``RECESS_SLACK`` of the way, within ``RECESS_MAX``)
+    no deeper into it than allowed at ``RECESS_WEIGHTS``: a lid vertex outside the
+    eye at neutral must stay outside; a margin tucked inside that the shut lid leaves uncovered
+    (``exposed``) may be no deeper than its neutral depth shrunk linearly to zero at the shut
+    weight (a lining the shut lid covers does not count). Only lid in front of the eye's
+    equator counts: drawing the eye back takes it into the socket behind, which no one sees.
+    Zero when the path clears the still eye."""
+    v = np.asarray(vertices, float)
+    c, r = eye.center, eye.radius
+    pts = eye_points(eye, v)
+    axis = np.asarray(eye.iris_center, float) - c
+    if len(pts) < 4 or not np.linalg.norm(axis) > 1e-9 * r:
+        return np.zeros(3)
+    axis /= np.linalg.norm(axis)
+    radius = ray_cast_surface(pts, eye_triangles(eye, faces, len(v)), c)
+    cand = np.setdiff1d(np.flatnonzero(np.linalg.norm(v - c, axis=1) < NEIGHBOURHOOD * r),
+                        still_ids)
+    d = np.asarray(delta, float)[cand]
+    moving = (np.linalg.norm(d, axis=1) > 1e-3 * r) & ((v[cand] - c) @ axis > 0.0)
+    rel0, d = v[cand[moving]] - c, d[moving]
+    if not len(rel0):
+        return np.zeros(3)
+    n0 = np.linalg.norm(rel0, axis=1)
+    depth0 = radius(rel0 / n0[:, None]) - n0
+    keep = depth0 <= TUCKED * r
+    tucked = keep & (depth0 > INSIDE_TOLERANCE * r)
+    ids = cand[moving][tucked]
+    shut = rel0[tucked] + d[tucked]
+    keep[tucked] = exposed(v + np.asarray(delta, float), faces, ids,
+                            shut / np.maximum(np.linalg.norm(shut, axis=1), 1e-12)[:, None], r)
+    rel0, d, depth0 = rel0[keep], d[keep], np.maximum(depth0[keep], 0.0)
+    steps = np.arange(0.0, RECESS_MAX + 1e-9, RECESS_STEP) * r
+    w = RECESS_WEIGHTS
+    # lid positions relative to the drawn-back centre: (steps, weights, n, 3)
+    rel = (rel0[None, None] + w[None, :, None, None] * d[None, None]
+           + (steps[:, None] * w[None, :])[:, :, None, None] * axis)
+    dist = np.linalg.norm(rel, axis=-1)
+    depth = radius((rel / np.maximum(dist, 1e-12)[..., None]).reshape(-1, 3)).reshape(
+        dist.shape) - dist
+    allowed = (1.0 - w)[None, :, None] * depth0[None, None]
+    total = np.maximum(depth - allowed, 0.0).sum(axis=(1, 2))
+    if not total[0] > 0:
+        return np.zeros(3)
+    best = int(np.flatnonzero(total <= total.min() + RECESS_SLACK * (total[0] - total.min()))[0])
+    return -steps[best] * axis
