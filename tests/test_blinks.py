@@ -167,7 +167,7 @@ def test_blink_recess_keeps_a_sweeping_lid_outside_a_round_eye() -> None:
     import trimesh
 
     from toporig_cli.rig.eyes import Eye
-    from toporig_cli.rig.blink_recess import RECESS_WEIGHTS, blink_recess
+    from toporig_cli.rig.blinks import RECESS_WEIGHTS, blink_recess
 
     ball = trimesh.creation.icosphere(4)
     th, ph = np.meshgrid(np.radians(np.linspace(20, 40, 6)), np.radians(np.linspace(-30, 30, 7)),

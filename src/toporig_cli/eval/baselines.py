@@ -48,8 +48,7 @@ class Head:
         name: for messages.
         rig_inputs: the welded mesh and ``LandmarkSet`` the rig works from, when the head was
             read from a file (``eval --heads``): ``toporig`` then holds the eyes as ``rig`` does
-            (``rig.lid_follow.hold_eyes``). The blinks' eyeball recess (``blink_recess``)
-            moves only the eyes, which no score reads, so it is left out.
+            (``rig.blinks.hold_eyes``), a blink's eye drawn back with it.
     """
 
     vertices: np.ndarray
@@ -216,7 +215,7 @@ def _held_eyes(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.
     if head.rig_inputs is None:
         return deltas
     from toporig_cli.rig.eyes import find_eyes
-    from toporig_cli.rig.lid_follow import hold_eyes
+    from toporig_cli.rig.blinks import hold_eyes
 
     mesh, lm = head.rig_inputs
     try:
@@ -224,7 +223,9 @@ def _held_eyes(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.
     except LandmarkError:
         return deltas
     out = np.array(deltas, np.float32)
-    hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces)
+    recess = hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces)
+    for name, (e_i, shift) in recess.items():
+        out[controls.index(name), eyes[e_i].vertices] += shift.astype(np.float32)
     return out
 
 

@@ -5,7 +5,7 @@ vertices of one added part.
 
 A name's deltas (``assemble_targets``) are the sum over its source controls of:
 
-- a learned control: its skin deltas (eyes held still, ``rig.lid_follow.hold_eyes``), its
+- a learned control: its skin deltas (eyes held still, ``rig.blinks.hold_eyes``), its
   blink's eyeball recess (the eye and its added parts, rigidly), and every inserted mouth part
   moved by the control's lower-jaw motion (the mouth bag blended toward the lips it is tucked
   behind, ``rig.mouth.skin_follow``);
@@ -85,7 +85,7 @@ def assemble_targets(names: Sequence[str], sources: Sequence[tuple[str, ...]],
     """Every name's deltas (see the module docstring).
 
     ``learned`` (C, V, 3) are the deltas of ``controls``; ``recess`` maps a blink to (eye
-    index, (3,) shift) (``rig.blink_recess.blink_recesses``); ``gaze_skin`` the prior's eyeLook
+    index, (3,) shift) (``rig.blinks.hold_eyes``); ``gaze_skin`` the prior's eyeLook
     skin motion ({} for rigid eyeballs). Sets ``info["gaze"]`` (and ``info["tongueOut"]`` when
     there is no tongue to move)."""
     row = {c: i for i, c in enumerate(controls)}

@@ -5,11 +5,11 @@ angle. The eyeball turns by ``--gaze-max-deg`` at weight 1 (``rig.gaze``), so th
 scaled linearly by applied angle / ``ICT_EYELOOK_DEG``; the eyeball's own vertices get no skin
 motion (they turn rigidly); and no lid vertex that was outside the eye at neutral ends inside
 the turned eye at full weight: offenders are pushed out radially to the eye's surface.
-A shut blink wraps its lid over the still eye instead (``blink_clear_of_eyes``): every lid
-vertex, and the margin tucked against the eyeball at neutral where no lid skin covers it when
-shut, ends outside the eye's ray-cast surface, the push spread smoothly over the lid, so no
-cornea bulge shows through a hole in it. Drawing a blink's eye back at the in-between weights
-is ``rig.blink_recess``.
+A shut blink wraps its lid over its eye, still or drawn back by the blink's recess
+(``rig.blinks``), instead (``blink_clear_of_eyes``): every lid vertex, and the margin tucked
+against the eyeball at neutral where no lid skin covers it when shut, ends outside the eye's
+ray-cast surface, the push spread smoothly over the lid, so no cornea bulge shows through a
+hole in it.
 
 The eye's surface in a direction w from its centre is the largest distance among the eye's
 points (its welded layers and added parts) whose directions are nearest w (``SURFACE_K``), so
@@ -145,27 +145,15 @@ def lid_follow_targets(skin_deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
     return out
 
 
-def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
-              vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None) -> None:
-    """The learned targets (K, V, 3) for ``controls``, in place, as the rig ships them around
-    the eyes: every eye's vertices still (they move only by gaze), and each blinking lid kept
-    off its eyeball (``blink_clear_of_eyes``)."""
-    if not eyes:
-        return
-    learned[:, still_ids_of(eyes, None)] = 0.0
-    row = {c: i for i, c in enumerate(controls)}
-    blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
-    for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid).items():
-        learned[row[name]] = d
-
-
 def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
                         vertices: np.ndarray, faces: np.ndarray,
-                        rigid: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                        rigid: np.ndarray | None = None,
+                        shifts: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """The blinks' (or any still-eyed control's) skin deltas {name ending _L/_R: (V, 3)} with
-    the lid wrapped over that side's (still) eye (``_shrink_wrap``, then ``_push_triangles``):
-    a blink lengthened for wide eyes (``prior.lids``) must not bring the eyeball, or a cornea
-    bulge, through the lid."""
+    the lid wrapped over that side's eye, still or translated by ``shifts`` {name: (3,)} (a
+    blink's recess, ``rig.blinks``), at full weight (``_shrink_wrap``, then
+    ``_push_triangles``): a blink lengthened for wide eyes (``prior.lids``) must not bring the
+    eyeball, or a cornea bulge, through the lid."""
     v = np.asarray(vertices, float)
     still_ids = still_ids_of(eyes, rigid)
     by_side = {e.suffix: e for e in eyes}
@@ -174,7 +162,10 @@ def blink_clear_of_eyes(deltas: dict[str, np.ndarray], eyes: Sequence[Eye],
         d = np.array(delta, float)
         eye = by_side.get(name[-2:])
         if eye is not None:
-            _push_out(d, eye, v, _turn(eye, v, None, None, {}, name), still_ids, faces)
+            turn = _turn(eye, v, None, None, {}, name)
+            if shifts and name in shifts:
+                turn = turn + np.asarray(shifts[name], float)
+            _push_out(d, eye, v, turn, still_ids, faces)
         out[name] = d.astype(np.float32)
     return out
 

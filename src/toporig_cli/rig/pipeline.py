@@ -19,10 +19,9 @@ Stages (each timed into ``RigResult.timings``):
    (``model.correction``) and the corrective network's residual (skipped while the residual is
    untrained). ``--model paper`` runs the paper's network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
-   network's eye motion is suppressed for gaze, App. C); no blinking lid ends inside its
-   eyeball (``rig.lid_follow.hold_eyes``), and a blink draws its eyeball back rigidly by about
-   as little as takes the lid's straight path out of it at the in-between weights
-   (``rig.blink_recess``); gaze = rigid rotations about each
+   network's eye motion is suppressed for gaze, App. C); a blink draws its eyeball back
+   rigidly by about as little as takes the lid's straight path out of it, and what is left of
+   the lid inside is pushed out (``rig.blinks.hold_eyes``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
@@ -177,8 +176,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     """
     from toporig_cli.rig import mouth as mo
     from toporig_cli.rig.assemble import HeadParts, assemble_targets
-    from toporig_cli.rig.blink_recess import blink_recesses
-    from toporig_cli.rig.lid_follow import hold_eyes
+    from toporig_cli.rig.blinks import hold_eyes
 
     opts = options or RigOptions()
     if net is None or isinstance(net, (str, Path)):
@@ -206,8 +204,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         learned, gaze_skin = _paper(net, meta, mesh, lm, controls, opts, timer), {}
 
     with timer("post"):
-        hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids)
-        recess = blink_recesses(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids)
+        recess = hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids)
         for e_i, shift in recess.values():
             info["eyes"][e_i]["blink_recess"] = float(np.linalg.norm(shift) / eyes[e_i].radius)
         jaw = _jaw_motion(asset, mesh, lm, learned, controls, oral_ids)

@@ -1,8 +1,15 @@
-"""A blink draws its eye back: a morph target moves the lid along a straight line, which cuts
-through the round eye halfway down; so a blink also draws its eye back along the eye's axis,
-rigidly, by about as little as takes the lid out of the eye at the in-between weights (at most
-``RECESS_MAX``), as a real globe retracts a millimetre or two when the lids close. The shut lid
-itself is wrapped over the still eye by ``rig.lid_follow.blink_clear_of_eyes``.
+"""The learned targets around the eyes (``hold_eyes``): the eyes still, and each blink drawing
+its eye back with its lid kept off it.
+
+A morph target moves the lid along a straight line, which cuts through the round eye halfway
+down; so a blink draws its eye back along the eye's axis, rigidly, by about as little as takes
+the lid's path out of the eye at the in-between weights and shut (at most ``RECESS_MAX``), as a
+real globe retracts a millimetre or two when the lids close (``blink_recess``). What the recess
+leaves inside the drawn-back eye at full weight is pushed out over the lid
+(``rig.lid_follow.blink_clear_of_eyes``): the less the lid is pushed, the more it keeps the
+shape of the learned blink (pushed against the still eye, the lid of ``examples/head.glb`` stood
+out as a raised plate with hard edges). The pushed lid's path is checked again, and the larger
+of the two recesses kept.
 
 Dimension letters: K controls, V welded vertices, n candidate lid vertices.
 """
@@ -14,9 +21,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from toporig_cli.rig.eyes import Eye
-from toporig_cli.rig.lid_follow import (INSIDE_TOLERANCE, NEIGHBOURHOOD, TUCKED, exposed,
-                                        eye_points, eye_triangles, ray_cast_surface,
-                                        still_ids_of)
+from toporig_cli.rig.lid_follow import (INSIDE_TOLERANCE, NEIGHBOURHOOD, TUCKED,
+                                        blink_clear_of_eyes, exposed, eye_points, eye_triangles,
+                                        ray_cast_surface, still_ids_of)
 
 RECESS_MAX = 0.4
 RECESS_STEP = 0.025
@@ -24,17 +31,41 @@ RECESS_STEP = 0.025
 in ``RECESS_STEP`` steps (``blink_recess``)."""
 RECESS_WEIGHTS = np.linspace(0.1, 0.9, 9)
 """Blink weights at which the lid is checked against the drawn-back eye."""
-RECESS_SLACK = 0.05
+RECESS_SLACK = 0.02
 """The recess is the smallest step whose total lid depth in the eye is within this fraction of
 the deepest step's (more recess than that buys almost nothing)."""
+
+
+def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
+              vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None
+              ) -> dict[str, tuple[int, np.ndarray]]:
+    """The learned targets (K, V, 3) for ``controls``, in place, as the rig ships them around
+    the eyes: every eye's vertices still (they move only by gaze), each blink's eye drawn back
+    (``blink_recesses``) and its lid kept off the drawn-back eye (``blink_clear_of_eyes``).
+    Returns the recesses, as ``blink_recesses``."""
+    if not eyes:
+        return {}
+    learned[:, still_ids_of(eyes, None)] = 0.0
+    first = blink_recesses(learned, controls, eyes, vertices, faces, rigid)
+    row = {c: i for i, c in enumerate(controls)}
+    blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
+    shifts = {c: first[c][1] for c in blinks if c in first}
+    for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid, shifts).items():
+        learned[row[name]] = d
+    # the pushed lid's path may want more recess at the in-between weights; more recess only
+    # takes the eye further from the shut lid
+    again = blink_recesses(learned, controls, eyes, vertices, faces, rigid)
+    return {c: max((x for x in (first.get(c), again.get(c)) if x is not None),
+                   key=lambda x: float(np.linalg.norm(x[1])))
+            for c in {**first, **again}}
 
 
 def blink_recesses(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
                    vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None
                    ) -> dict[str, tuple[int, np.ndarray]]:
     """{blink control: (index into ``eyes``, (3,) rigid translation of that eye at full
-    weight)} for the blinks among ``controls`` of the learned targets (K, V, 3), after
-    ``hold_eyes``; blinks that need no recess are left out."""
+    weight)} for the blinks among ``controls`` of the learned targets (K, V, 3), their eyes
+    held still; blinks that need no recess are left out."""
     row = {c: i for i, c in enumerate(controls)}
     still_ids = still_ids_of(eyes, rigid)
     out = {}
