@@ -57,7 +57,16 @@ landmarks). Not done for heads that fill the view: on ICT, re-framing a face tha
 face detected again on its render warped toward MediaPipe's canonical proportions (a 2D TPS
 from the first detection, landmarks mapped back through it): a caricature's tiny jaw or huge
 eyes did not come out closer, and every strength measured worse (4 caricature suite cases
-2.83 -> 3.27 mm median at half strength, 4.07 at full; 3 axis-aligned 1.78 -> 2.03 / 2.75)."""
+2.83 -> 3.27 mm median at half strength, 4.07 at full; 3 axis-aligned 1.78 -> 2.03 / 2.75).
+Nor with the warp taken from the eye opening the render shows (the eyeball's pixels, up to 4.8x
+the detected eye's area on the huge-eyed caricatures): shrinking each eye to the detected size
+and detecting again gave 12 caricature cases 2.76 -> 2.82 mm; snapping the eye contours to the
+opening gave 2.96 -> 3.83 mm on the contours themselves (ICT's lid landmarks sit inside the
+visible opening). Nor is a per-landmark offset learned on 40 other identities (the detector's
+repeated error in the canonical fit's frame) added: on decimated suite heads it gave 2.41 ->
+1.95 mm, but on heads decimated another way (vertex clustering, 2.5k vertices) only 3.37 ->
+3.25, and their rigs came out no better (val toporig MAE 0.1121 -> 0.1096 mm ICT topology,
+0.0950 -> 0.0954 remeshed); at full resolution 1.74 -> 1.63 mm (axis-aligned)."""
 SIDE_SIZE = 320
 SIDE_MARGIN = 1.6
 """Framing margin of the side views around the frontal view's landmarks."""
