@@ -65,8 +65,8 @@ opening gave 2.96 -> 3.83 mm on the contours themselves (ICT's lid landmarks sit
 visible opening). Nor is a per-landmark offset learned on 40 other identities (the detector's
 repeated error in the canonical fit's frame) added: on decimated suite heads it gave 2.41 ->
 1.95 mm, but on heads decimated another way (vertex clustering, 2.5k vertices) only 3.37 ->
-3.25, and their rigs came out no better (val toporig MAE 0.1121 -> 0.1096 mm ICT topology,
-0.0950 -> 0.0954 remeshed); at full resolution 1.74 -> 1.63 mm (axis-aligned)."""
+3.25, and their rigs came out no better (8 val identities so coarsened: toporig MAE 0.1121 ->
+0.1096 mm ICT topology, 0.0950 -> 0.0954 remeshed); at full resolution 1.74 -> 1.63 mm (axis-aligned)."""
 SIDE_SIZE = 320
 SIDE_MARGIN = 1.6
 """Framing margin of the side views around the frontal view's landmarks."""
