@@ -197,3 +197,43 @@ def test_blink_recess_keeps_a_sweeping_lid_outside_a_round_eye() -> None:
     assert deepest(np.zeros(3)) > 0.12 and deepest(shift) < 0.04  # within RECESS_SLACK
     delta[len(ball.vertices):] = lid @ turn(14.0).T - lid  # its chord stays outside
     assert not blink_recess(delta, eye, v, faces, eye.vertices).any()
+
+
+def test_the_shut_lid_is_pushed_only_out_of_the_drawn_back_eye() -> None:
+    """A lid patch sweeping 70 deg over a unit eye and shut 0.05 radii inside it: pushed out of
+    the still eye it moves up to 0.08 (depth + clearance), a plate standing out of the blink;
+    the blink draws the eye back first, so it moves at most half that, and still ends outside
+    the drawn-back eye."""
+    import trimesh
+
+    from toporig_cli.rig.blinks import hold_eyes
+    from toporig_cli.rig.eyes import Eye
+    from toporig_cli.rig.lid_follow import blink_clear_of_eyes
+
+    ball = trimesh.creation.icosphere(4)
+    th, ph = np.meshgrid(np.radians(np.linspace(20, 40, 6)), np.radians(np.linspace(-30, 30, 7)),
+                         indexing="ij")
+    unit = np.stack([np.cos(th) * np.sin(ph), np.sin(th), np.cos(th) * np.cos(ph)],
+                    -1).reshape(-1, 3)
+    a = np.radians(70.0)
+    down = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    grid = np.arange(42).reshape(6, 7)
+    quads = np.stack([grid[:-1, :-1], grid[1:, :-1], grid[1:, 1:], grid[:-1, 1:]],
+                     -1).reshape(-1, 4)
+    n = len(ball.vertices)
+    v = np.r_[ball.vertices, 1.05 * unit]
+    faces = np.r_[ball.faces, np.r_[quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]] + n]
+    eye = Eye("left", np.arange(n), (0,), np.zeros(3), 1.0, np.array([0, 0, 1.0]))
+    blink = np.zeros_like(v)
+    blink[n:] = 0.95 * unit @ down.T - v[n:]
+
+    still = blink_clear_of_eyes({"eyeBlink_L": blink}, [eye], v, faces)["eyeBlink_L"]
+    learned = blink[None].astype(np.float32)
+    recess = hold_eyes(learned, ("eyeBlink_L",), [eye], v, faces)
+    shift = recess["eyeBlink_L"][1]
+    push_still = np.linalg.norm(still[n:] - blink[n:], axis=1).max()
+    push = np.linalg.norm(learned[0, n:] - blink[n:], axis=1).max()
+    print("push against the still eye", push_still, "against the drawn-back one", push,
+          "recess", shift)
+    assert shift[2] < -0.05 and push_still > 0.07 and push < 0.5 * push_still
+    assert np.linalg.norm(v[n:] + learned[0, n:] - shift, axis=1).min() > 0.99
