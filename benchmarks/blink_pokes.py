@@ -1,7 +1,9 @@
-"""Does the eye show through the lid during a blink? Per eye of each head, the front-view
-pixels (256 px, framed on the eye) whose first hit is the eye with lid skin less than 0.3
-eyeball radii behind it, at blink weights 0, 0.25, 0.5, 0.75 and 1 (at weight 0 these are the
-lid margin tucked against the eye, by design), and the blink's eyeball recess.
+"""Does the eye show through the lid during a blink, and does the blink close? Per eye of each
+head, at blink weights 0, 0.25, 0.5, 0.75 and 1, front view (256 px, framed on the eye): the
+pixels whose first hit is the eye ("visible"; at full weight, what the shut lids leave open),
+and those of them with lid skin less than 0.3 eyeball radii behind ("pokes": the eye coming
+through the lid; at weight 0 the lid margin tucked against the eye, by design); and the blink's
+eyeball recess.
 
     python benchmarks/blink_pokes.py examples/cartoon.glb examples/head.glb --out pokes.json
 
@@ -20,7 +22,8 @@ WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 def eye_pokes(path: Path) -> dict[str, dict]:
-    """{side: {"recess": radii, "pokes": [pixels per weight]}} of one head's rig."""
+    """{side: {"recess": radii, "visible": [pixels per weight], "pokes": [pixels per weight]}}
+    of one head's rig."""
     from toporig_cli.io import load_asset
     from toporig_cli.landmarks.camera import frame_mesh
     from toporig_cli.landmarks.render import RayTarget
@@ -43,17 +46,19 @@ def eye_pokes(path: Path) -> dict[str, dict]:
         is_eye = np.zeros(len(v), bool)
         is_eye[eye.vertices] = True
         eye_face = is_eye[f].all(1)
-        pokes = []
+        pokes, visible = [], []
         for w in WEIGHTS:
             moved = v + w * delta
             face, _, hit = RayTarget(moved, f).intersect(origins, dirs)
             on = face >= 0
             on[on] = eye_face[face[on]]
+            visible.append(int(on.sum()))
             skin, _, behind = RayTarget(moved, f[~eye_face]).intersect(
                 hit[on] + 1e-4 * eye.radius * dirs[on], dirs[on])
             near = np.linalg.norm(behind - hit[on], axis=1) < 0.3 * eye.radius
             pokes.append(int(((skin >= 0) & near).sum()))
-        out[eye.side] = {"recess": round(float(recess.get(eye.side, 0.0)), 3), "pokes": pokes}
+        out[eye.side] = {"recess": round(float(recess.get(eye.side, 0.0)), 3), "visible": visible,
+                         "pokes": pokes}
     return out
 
 
@@ -66,8 +71,9 @@ def main() -> None:
     for path in args.heads:
         for side, row in eye_pokes(path).items():
             record[f"{path.name} {side}"] = row
-            print(f"{path.name:14s} {side:5s} recess {row['recess']:.3f} r  pixels at weights "
-                  f"{', '.join(map(str, WEIGHTS))}: {row['pokes']}", flush=True)
+            print(f"{path.name:14s} {side:5s} recess {row['recess']:.3f} r  at weights "
+                  f"{', '.join(map(str, WEIGHTS))}: visible {row['visible']}, pokes "
+                  f"{row['pokes']}", flush=True)
     if args.out:
         args.out.write_text(json.dumps({"weights": WEIGHTS, "eyes": record}, indent=1))
 

@@ -10,7 +10,7 @@ import pytest
 
 from toporig_cli.core.weld import weld
 from toporig_cli.io import load_asset
-from toporig_cli.prior.lids import MAX_GAIN, opens_wider, pair_gains
+from toporig_cli.prior.lids import MAX_GAIN, gain_across_eye, opens_wider, pair_gains
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -26,6 +26,13 @@ def test_pair_gains_lengthen_to_the_templates_remaining_gap() -> None:
     assert got[0] == pytest.approx(1.8)
     assert got[1] == MAX_GAIN and got[2] == 1.0 and np.isnan(got[3])
     assert opens_wider((1.4 * np.ones(3), None), (np.ones(3), None))
+    # across the eye: the pairs' gains interpolated in x, never under the median, flat beyond
+    lm = np.zeros((478, 3))
+    pairs = ((1, 2), (3, 4), (5, 6))
+    lm[[1, 2, 3, 4, 5, 6], 0] = [0.0, 0.0, 1.0, 1.0, 2.0, 2.0]
+    across = gain_across_eye(np.array([-1.0, 0.0, 0.5, 1.0, 2.0, 3.0]), lm, pairs,
+                             np.array([1.2, 2.4, 1.5]), 1.5)
+    assert np.allclose(across, [1.5, 1.5, 1.8, 2.4, 1.5, 1.5])
     assert not opens_wider((np.array([1.4, 1.2, 1.2]), None), (np.ones(3), None))
 
 
@@ -113,9 +120,10 @@ def _first_hits(res, eye, origins, dirs, w: float):
 
 def test_closed_lids_cover_the_cornea(cartoon_blinks) -> None:
     """The cartoon's bulging corneas: at full weight the shut lid hides the iris in a front view
-    of each eye but for a slit at the outer corner where the lids do not meet (measured: 272
-    of the right iris's 9,200 neutral pixels and 27 of the left's 7,977; before the lid was
-    wrapped over the eye, a lens-shaped hole through the right lid showed 1,270)."""
+    of each eye but for a slit at the outer corner where the lids do not meet (measured: none
+    of the right iris's 9,200 neutral pixels and 167 of the left's 7,977; 383 on the right
+    before its blink was lengthened more toward the inner corner; before the lid was wrapped
+    over the eye, a lens-shaped hole through the right lid showed 1,270)."""
     from toporig_cli.rig.eyeball import IRIS_ANGLE_DEG
 
     res, views = cartoon_blinks

@@ -7,9 +7,11 @@ wider (a cartoon's big eyes, a wide-eyed sculpt) keeps a strip of eye showing at
 eye-aspect pairs), on the lid vertices nearest each landmark (a lid landmark often lies on the
 eyeball, which a blink does not move), before and after the blink, on the head and on the
 template, and lengthens that eye's blink until it leaves (median over the pairs) the gap the
-template's blink leaves. It only ever lengthens a blink (gain >= 1, at most ``MAX_GAIN``), and
-only where the eye opens wider than the template's (``WIDER``), so a head the template fits is
-untouched.
+template's blink leaves. Where a pair needs more than the median (on the cartoon's right eye the
+inner pair needs 2.42 against the median's 1.65, and a 5 mm strip stayed open there), the gain
+rises toward that pair's across the eye (``gain_across_eye``). It only ever lengthens a blink
+(gain >= 1, at most ``MAX_GAIN``), and only where the eye opens wider than the template's
+(``WIDER``), so a head the template fits is untouched.
 
 Dimension letters: K controls, V head vertices, L = 478 landmarks.
 """
@@ -91,8 +93,9 @@ def opens_wider(head_gaps: tuple[np.ndarray, np.ndarray],
 def close_lids(deltas: np.ndarray, controls: tuple[str, ...], head: tuple, template: tuple
                ) -> tuple[np.ndarray, dict[str, float]]:
     """``deltas`` (K, V, 3) with each blink in ``controls`` lengthened by the median of its
-    ``pair_gains`` (one factor for the whole shape: per-pair factors interpolated across the
-    eye measured worse, the lid no longer meeting at its middle).
+    ``pair_gains``, more across the eye where a pair needs more (``gain_across_eye``). The pairs'
+    own gains, interpolated without the median's floor, measured worse: the middle pair's gain
+    leaves the template's gap there, and the lid no longer met at its middle.
 
     ``head`` and ``template`` are (vertices (., 3), seam labels (.,), landmarks (L, 3)), both
     in the template's frame (Y up); the template's also carries its (53, N, 3) ICT-order deltas
@@ -116,5 +119,17 @@ def close_lids(deltas: np.ndarray, controls: tuple[str, ...], head: tuple, templ
         if gain > 1.0:
             if out is deltas:
                 out = deltas.copy()
-            out[k] *= gain
+            out[k] *= gain_across_eye(head[0][:, 0], head[2], pairs, per_pair, gain)[:, None]
     return out, gains
+
+
+def gain_across_eye(x: np.ndarray, landmarks: np.ndarray, pairs: tuple[tuple[int, int], ...],
+                    per_pair: np.ndarray, gain: float) -> np.ndarray:
+    """(V,) the factor of each vertex of x-coordinate ``x`` (V,): the ``per_pair`` gains (P,) of
+    the landmark ``pairs`` interpolated across the eye (linearly in x between the pairs'
+    midpoints in ``landmarks`` (L, 3), flat beyond the outermost), but never under ``gain``, the
+    median, which closes the middle of the lid."""
+    mid = np.array([0.5 * (landmarks[a, 0] + landmarks[b, 0]) for a, b in pairs])
+    ok = np.isfinite(mid) & np.isfinite(per_pair)
+    order = np.argsort(mid[ok])
+    return np.maximum(gain, np.interp(x, mid[ok][order], per_pair[ok][order]))
