@@ -1,21 +1,35 @@
-"""Which blink targets, as `toporig rig` ships them, fold or tear their head (`eval`'s
+"""Which blink targets, as ``toporig rig`` ships them, fold or tear their head (``eval``'s
 folded/torn test: more than 0.5% of the moving faces flipped, or an edge stretched past 3x).
 
     python benchmarks/blink_tears.py OUT.json examples/head.glb examples/cartoon.glb /tmp/eval_heads/*.obj
 """
-import sys, json, numpy as np
+
+from __future__ import annotations
+
+import json
+import sys
 from pathlib import Path
-from toporig_cli.io import load_asset
-from toporig_cli.rig.pipeline import RigOptions, rig_asset
-from toporig_cli.eval.metrics import folded_or_torn, mm_scale
-out = {}
-for p in sys.argv[2:]:
-    res = rig_asset(load_asset(p), None, RigOptions(controls=("eyeBlink_L", "eyeBlink_R")))
-    m = res.welded; sc = mm_scale(res.landmarks.head_height)
-    row = {}
-    for n in ("eyeBlink_L", "eyeBlink_R"):
-        d = res.deltas[res.names.index(n)]
-        row[n] = folded_or_torn(m.vertices, m.faces, d, sc)
-    out[Path(p).name] = row
-    print(Path(p).name, row, flush=True)
-json.dump(out, open(sys.argv[1], "w"), indent=1, default=lambda x: x if not hasattr(x, "item") else x.item())
+
+
+def main() -> None:
+    from toporig_cli.eval.metrics import folded_or_torn, mm_scale
+    from toporig_cli.io import load_asset
+    from toporig_cli.rig.pipeline import RigOptions, rig_asset
+
+    out_path, heads = Path(sys.argv[1]), sys.argv[2:]
+    out = {}
+    for path in heads:
+        res = rig_asset(load_asset(path), None,
+                        RigOptions(controls=("eyeBlink_L", "eyeBlink_R")))
+        mesh, scale = res.welded, mm_scale(res.landmarks.head_height)
+        out[Path(path).name] = row = {
+            name: bool(folded_or_torn(mesh.vertices, mesh.faces,
+                                      res.deltas[res.names.index(name)], scale))
+            for name in ("eyeBlink_L", "eyeBlink_R")}
+        print(Path(path).name, row, flush=True)
+    out_path.write_text(json.dumps(out, indent=1))
+    print(f"{sum(sum(r.values()) for r in out.values())} of {2 * len(out)} blinks fold or tear")
+
+
+if __name__ == "__main__":
+    main()
