@@ -50,8 +50,12 @@ def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
     row = {c: i for i, c in enumerate(controls)}
     blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
     shifts = {c: first[c][1] for c in blinks if c in first}
+    pushed = False
     for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid, shifts).items():
+        pushed |= not np.array_equal(d, learned[row[name]])
         learned[row[name]] = d
+    if not pushed:
+        return first
     # the pushed lid's path may want more recess at the in-between weights; more recess only
     # takes the eye further from the shut lid
     again = blink_recesses(learned, controls, eyes, vertices, faces, rigid)
