@@ -3,7 +3,7 @@ its eye back with its lid kept off it.
 
 A morph target moves the lid along a straight line, which cuts through the round eye halfway
 down; so a blink draws its eye back along the eye's axis, rigidly, by about as little as takes
-the lid's path out of the eye at the in-between weights and shut (at most ``RECESS_MAX``), as a
+the lid's path out of the eye at the in-between weights (at most ``RECESS_MAX``), as a
 real globe retracts a millimetre or two when the lids close (``blink_recess``). What the recess
 leaves inside the drawn-back eye at full weight is pushed out over the lid
 (``rig.lid_follow.blink_clear_of_eyes``): the less the lid is pushed, the more it keeps the
