@@ -24,10 +24,9 @@ WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 def eye_pokes(path: Path) -> dict[str, dict]:
     """{side: {"recess": radii, "visible": [pixels per weight], "pokes": [pixels per weight]}}
     of one head's rig."""
+    from toporig_cli.eval.lid_closure import eye_rays, first_hits
     from toporig_cli.io import load_asset
-    from toporig_cli.landmarks.camera import frame_mesh
     from toporig_cli.landmarks.render import RayTarget
-    from toporig_cli.rig.cavity import EYE_LOOPS
     from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
@@ -37,19 +36,11 @@ def eye_pokes(path: Path) -> dict[str, dict]:
     recess = {e["side"]: e.get("blink_recess", 0.0) for e in res.info["eyes"]}
     out = {}
     for eye in find_eyes(mesh, lm):
-        loop = lm.points[list(EYE_LOOPS[0 if eye.suffix == "_R" else 1])]
-        cam = frame_mesh(v, lm.up, lm.forward, 0.0, width=256, height=256, margin=1.6,
-                         focus=loop[np.isfinite(loop).all(1)])
-        px = np.stack(np.meshgrid(np.arange(256) + 0.5, np.arange(256) + 0.5), -1)
-        origins, dirs = cam.pixel_rays(px.reshape(-1, 2))
+        origins, dirs = eye_rays(v, lm, eye)
         delta = res.deltas[res.names.index("eyeBlink" + eye.suffix)]
-        is_eye = np.zeros(len(v), bool)
-        is_eye[eye.vertices] = True
-        eye_face = is_eye[f].all(1)
         pokes, visible = [], []
         for w in WEIGHTS:
-            moved = v + w * delta
-            face, _, hit = RayTarget(moved, f).intersect(origins, dirs)
+            moved, eye_face, face, hit = first_hits(v, f, eye, delta, w, origins, dirs)
             on = face >= 0
             on[on] = eye_face[face[on]]
             visible.append(int(on.sum()))

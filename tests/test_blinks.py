@@ -87,35 +87,24 @@ def test_lengthened_blinks_keep_the_lids_off_the_eyeballs() -> None:
 def cartoon_blinks():
     """The cartoon's two blinks as `rig` ships them, and per eye a front-view camera's rays."""
     pytest.importorskip("mediapipe")
-    from toporig_cli.landmarks.camera import frame_mesh
-    from toporig_cli.rig.cavity import EYE_LOOPS
+    from toporig_cli.eval.lid_closure import eye_rays
     from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.pipeline import RigOptions, rig_asset
 
     res = rig_asset(load_asset(EXAMPLES / "cartoon.glb"), None,
                     RigOptions(controls=("eyeBlink_L", "eyeBlink_R")))
     mesh, lm = res.welded, res.landmarks
-    views = []
-    for eye in find_eyes(mesh, lm):
-        loop = lm.points[list(EYE_LOOPS[0 if eye.suffix == "_R" else 1])]
-        cam = frame_mesh(mesh.vertices, lm.up, lm.forward, 0.0, width=256, height=256,
-                         margin=1.6, focus=loop[np.isfinite(loop).all(1)])
-        px = np.stack(np.meshgrid(np.arange(256) + 0.5, np.arange(256) + 0.5), -1)
-        views.append((eye, *cam.pixel_rays(px.reshape(-1, 2))))
+    views = [(eye, *eye_rays(mesh.vertices, lm, eye)) for eye in find_eyes(mesh, lm)]
     return res, views
 
 
 def _first_hits(res, eye, origins, dirs, w: float):
     """The blink of ``eye``'s side at weight ``w``: (moved vertices, eye-face mask, face hit,
     hit points) of the rays."""
-    from toporig_cli.landmarks.render import RayTarget
+    from toporig_cli.eval.lid_closure import first_hits
 
-    v, f = res.welded.vertices, res.welded.faces
-    moved = v + w * res.deltas[res.names.index("eyeBlink" + eye.suffix)]
-    is_eye = np.zeros(len(v), bool)
-    is_eye[eye.vertices] = True
-    face, _, hit = RayTarget(moved, f).intersect(origins, dirs)
-    return moved, is_eye[f].all(1), face, hit
+    delta = res.deltas[res.names.index("eyeBlink" + eye.suffix)]
+    return first_hits(res.welded.vertices, res.welded.faces, eye, delta, w, origins, dirs)
 
 
 def test_closed_lids_cover_the_cornea(cartoon_blinks) -> None:

@@ -48,6 +48,10 @@ def test_report_covers_every_target(checked):
     assert all(r["top"] is None or len(r["top"]) == 3 for r in report["rows"])
     assert json.loads((out / "check.json").read_text()) == report
     assert "| jawOpen | jawOpen |" in (out / "check.md").read_text()
+    # the shipped blinks shut their eyes (measured: 1% and 2% of each eye left showing)
+    assert set(report["blinks_open"]) == {"eyeBlink_L", "eyeBlink_R"}
+    assert max(report["blinks_open"].values()) < 0.05
+    assert "eye left showing at full blink" in (out / "check.md").read_text()
     assert (out / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -70,6 +74,8 @@ def test_broken_rig_is_flagged(rigged):
     assert status["eyeBlink_L"] != "pass" and status["eyeBlink_R"] != "pass"
     assert status["jawOpen"] == "dead"
     assert report.score == 0.0 and np.isfinite(report.score)
+    # a blink moved to the other eye leaves its own eye wide open
+    assert min(report.blinks_open.values()) > 0.9
 
 
 def test_bad_input_is_an_input_error(tmp_path, checked, rigged):

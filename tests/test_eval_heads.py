@@ -35,6 +35,8 @@ def test_scores_per_method(scored):
     assert methods["toporig"]["score"] > methods["zero"]["score"]
     assert methods["toporig"]["seconds_per_head"] > 0
     assert methods["toporig"]["checkable"] == methods["zero"]["checkable"] > 0
+    # zero's blinks leave the whole eye showing; toporig's shut it (measured: 1%)
+    assert methods["zero"]["blink_open"] == 1.0 and methods["toporig"]["blink_open"] < 0.05
     (head,) = doc["heads"]
     assert head["path"].endswith("head.glb") and not head["error"] and not head["failures"]
     zero = head["reports"]["zero"]

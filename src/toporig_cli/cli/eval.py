@@ -197,7 +197,7 @@ def _eval_heads(items: list[str], built: list, out: Path, up: str | None,
     from toporig_cli.cli.landmarks import parse_axis
     from toporig_cli.cli.rig import expand_inputs
     from toporig_cli.core.files import atomic_write_text
-    from toporig_cli.eval.heads import evaluate_heads, heads_markdown
+    from toporig_cli.eval.heads import evaluate_heads, heads_markdown, share_percent
     from toporig_cli.eval.report import jsonable
 
     paths = expand_inputs(items)
@@ -217,10 +217,12 @@ def _eval_heads(items: list[str], built: list, out: Path, up: str | None,
             console_err.print(f"[yellow]{escape(h.path)}: {m} failed: {escape(err)}",
                               highlight=False)
     t = Table(title=f"TopoRig perceptual check on {len(paths)} unrigged head(s)")
-    for col in ("method", "mean score", "passed / checkable", "s / head"):
+    for col in ("method", "mean score", "passed / checkable", "eye open at full blink",
+                "s / head"):
         t.add_column(col, justify="left" if col == "method" else "right")
     for m, s in run.summary().items():
         t.add_row(m, f"{s['score']:.3f}", f"{s['passed']} / {s['checkable']}",
+                  share_percent(s["blink_open"]),
                   f"{s['seconds_per_head']:.2f}")
     _wide().print(t)
     per = Table(title="score per head")

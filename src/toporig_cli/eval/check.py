@@ -33,13 +33,14 @@ cannot decide; painting the image-right eye shut raised eyeBlinkLeft (+0.024 aga
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from toporig_cli import controls as ctl
 from toporig_cli.controls import _mirror_name
+from toporig_cli.core.weld import WeldedMesh
 from toporig_cli.errors import InputError, LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
 
@@ -88,6 +89,8 @@ class LoadedRig:
         names: (K,) target names; deltas: (K, V, 3) world displacements.
         shading: ``render`` keyword arguments (vertex colours / texture).
         landmarks: detected on the neutral (frame and face framing).
+        welded: the welded neutral itself, for finding its eyes (``eval.lid_closure``);
+            None: the blinks' closure is not measured.
     """
 
     path: Path
@@ -97,6 +100,7 @@ class LoadedRig:
     deltas: np.ndarray
     shading: dict
     landmarks: LandmarkSet
+    welded: WeldedMesh | None = None
 
     @property
     def face_height(self) -> float:
@@ -141,6 +145,9 @@ class CheckReport:
 
     file: str
     rows: list[ControlCheck]
+    blinks_open: dict[str, float] = field(default_factory=dict)
+    """Per blink target, the share of its eye a front view still sees at full weight
+    (``eval.lid_closure``; 0: shut)."""
 
     @property
     def checkable(self) -> list[ControlCheck]:
@@ -158,9 +165,11 @@ class CheckReport:
         rows = self.checkable
         fails = [f"{r.control} ({r.status})" for r in rows if not r.passed]
         unseen = len(self.rows) - len(rows)
+        shut = ", ".join(f"{n} {100 * v:.0f}%" for n, v in self.blinks_open.items())
         return (f"score {self.score:.2f}: {len(rows) - len(fails)} of {len(rows)} checkable "
                 f"controls pass, {unseen} not checkable"
-                + (f"; failing: {', '.join(fails)}" if fails else ""))
+                + (f"; failing: {', '.join(fails)}" if fails else "")
+                + (f"; eye left showing at full blink: {shut}" if shut else ""))
 
     def to_json(self) -> dict:
         """A JSON-ready dict: file, score, counts, rows and the rule constants."""
@@ -171,6 +180,7 @@ class CheckReport:
                 "rule": {"top": TOP, "min_rise": RISE, "swap_margin": RISE,
                          "dead_fraction_of_face_height": DEAD_FRACTION,
                          "render_size": RENDER_SIZE},
+                "blinks_open": dict(self.blinks_open),
                 "rows": [asdict(r) for r in self.rows]}
 
 
@@ -186,7 +196,7 @@ def load_rig(path: Path, up: np.ndarray | None = None, forward: np.ndarray | Non
     shading = asset_shading(asset, mesh)
     det = detect_landmarks_full(mesh.vertices, mesh.faces, up=up, forward=forward, **shading)
     return LoadedRig(Path(path), mesh.vertices, mesh.faces, names, deltas, shading,
-                     det.landmarks)
+                     det.landmarks, mesh)
 
 
 def select(rig: LoadedRig, controls: Sequence[str] | None) -> list[int]:
@@ -215,7 +225,13 @@ def check_rig(rig: LoadedRig, controls: Sequence[str] | None = None,
     if rows is None:
         raise LandmarkError(f"{rig.path}: the blendshape classifier finds no face on the "
                             "neutral render")
-    return CheckReport(str(rig.path), rows)
+    shut = {}
+    if rig.welded is not None:
+        from toporig_cli.eval.lid_closure import blinks_left_open
+
+        names = [rig.names[i] for i in sel]
+        shut = blinks_left_open(rig.welded, lm, names, rig.deltas[sel])
+    return CheckReport(str(rig.path), rows, shut)
 
 
 def check_targets(vertices: np.ndarray, faces: np.ndarray, names: Sequence[str],

@@ -54,16 +54,20 @@ class HeadsRun:
 
     def summary(self) -> dict[str, dict]:
         """Per method: mean score over the heads it was scored on, passing and checkable
-        controls summed over heads, mean prediction seconds per head, heads scored/failed."""
+        controls summed over heads, mean share of the eye its blinks leave showing at full
+        weight (``eval.lid_closure``; NaN where no eye was found), mean prediction seconds per
+        head, heads scored/failed."""
         out = {}
         for m in self.methods:
             reps = [h.reports[m] for h in self.heads if m in h.reports]
             scores = np.array([r.score for r in reps], np.float64)
             ok = np.isfinite(scores)
             secs = [h.seconds[m] for h in self.heads if m in h.seconds]
+            shut = [v for r in reps for v in r.blinks_open.values()]
             out[m] = {"score": float(scores[ok].mean()) if ok.any() else float("nan"),
                       "passed": sum(sum(c.passed for c in r.checkable) for r in reps),
                       "checkable": sum(len(r.checkable) for r in reps),
+                      "blink_open": float(np.mean(shut)) if shut else float("nan"),
                       "seconds_per_head": float(np.mean(secs)) if secs else float("nan"),
                       "heads": len(reps),
                       "failed": sum(m in h.failures for h in self.heads)}
@@ -97,7 +101,7 @@ def load_head(path: Path, up: np.ndarray | None = None, forward: np.ndarray | No
     head = Head(welded.vertices, welded.faces, lm.points, lm.up, lm.forward, Path(path).name,
                 rig_inputs=(welded, lm))
     neutral = LoadedRig(Path(path), welded.vertices, welded.faces, [], np.zeros((0, 0, 3)),
-                        det.shading or {}, lm)
+                        det.shading or {}, lm, welded)
     return head, neutral
 
 
@@ -175,11 +179,13 @@ def heads_markdown(run: HeadsRun) -> str:
              "target is checked with `toporig check`'s rule (MediaPipe blendshape classifier, "
              "face-framed renders). Score = passing / checkable controls; the method's score is "
              "the mean over heads.", "",
-             "| method | mean score | passed / checkable | heads | s / head |",
-             "|---|---:|---:|---:|---:|"]
+             "| method | mean score | passed / checkable | eye open at full blink | heads | "
+             "s / head |",
+             "|---|---:|---:|---:|---:|---:|"]
     for m, s in summ.items():
         lines.append(f"| {m} | {s['score']:.3f} | {s['passed']} / {s['checkable']} | "
-                     f"{s['heads']} | {s['seconds_per_head']:.2f} |")
+                     f"{share_percent(s['blink_open'])} | {s['heads']} | "
+                     f"{s['seconds_per_head']:.2f} |")
     lines += ["", "| head | " + " | ".join(run.methods) + " |",
               "|---|" + "---:|" * len(run.methods)]
     for h in run.heads:
@@ -200,3 +206,8 @@ def heads_markdown(run: HeadsRun) -> str:
 
 __all__ = ["HeadScore", "HeadsRun", "evaluate_heads", "heads_markdown", "load_head",
            "score_head"]
+
+
+def share_percent(share: float) -> str:
+    """A share as a whole percentage, blank when not measured."""
+    return f"{100 * share:.0f}%" if np.isfinite(share) else ""
