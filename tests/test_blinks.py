@@ -226,8 +226,7 @@ def test_the_shut_lid_is_pushed_only_out_of_the_drawn_back_eye() -> None:
 
     still = blink_clear_of_eyes({"eyeBlink_L": blink}, [eye], v, faces)["eyeBlink_L"]
     learned = blink[None].astype(np.float32)
-    recess = hold_eyes(learned, ("eyeBlink_L",), [eye], v, faces)
-    shift = recess["eyeBlink_L"][1]
+    shift = hold_eyes(learned, ("eyeBlink_L",), [eye], v, faces).recess["eyeBlink_L"][1]
     push_still = np.linalg.norm(still[n:] - blink[n:], axis=1).max()
     push = np.linalg.norm(learned[0, n:] - blink[n:], axis=1).max()
     print("push against the still eye", push_still, "against the drawn-back one", push,

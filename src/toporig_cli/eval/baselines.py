@@ -223,8 +223,8 @@ def _held_eyes(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.
     except LandmarkError:
         return deltas
     out = np.array(deltas, np.float32)
-    recess = hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces)
-    for name, (e_i, shift) in recess.items():
+    held = hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces, frame=(lm.up, lm.forward))
+    for name, (e_i, shift) in held.recess.items():
         out[controls.index(name), eyes[e_i].vertices] += shift.astype(np.float32)
     return out
 

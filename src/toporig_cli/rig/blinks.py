@@ -17,14 +17,25 @@ Dimension letters: K controls, V welded vertices, n candidate lid vertices.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from toporig_cli.rig.eyes import Eye
-from toporig_cli.rig.lid_follow import (INSIDE_TOLERANCE, NEIGHBOURHOOD, TUCKED,
-                                        blink_clear_of_eyes, exposed, eye_points, eye_triangles,
-                                        ray_cast_surface, still_ids_of)
+from toporig_cli.rig.lid_follow import (
+    INSIDE_TOLERANCE,
+    NEIGHBOURHOOD,
+    TUCKED,
+    blink_clear_of_eyes,
+    exposed,
+    eye_points,
+    eye_triangles,
+    ray_cast_surface,
+    still_ids_of,
+)
+from toporig_cli.rig.lid_shut import shut_blinks
 
+BLINKS = ("eyeBlink_L", "eyeBlink_R")
 RECESS_MAX = 0.4
 RECESS_STEP = 0.025
 """A blink draws its eye back along the eye's axis by up to ``RECESS_MAX`` radii at full weight,
@@ -36,19 +47,53 @@ RECESS_SLACK = 0.02
 the deepest step's (more recess than that buys almost nothing)."""
 
 
+@dataclass
+class HeldEyes:
+    """What ``hold_eyes`` did: the blinks' recesses, as ``blink_recesses``, and the share of
+    its eye each rebuilt blink had left showing (``rig.lid_shut.shut_blinks``)."""
+
+    recess: dict[str, tuple[int, np.ndarray]] = field(default_factory=dict)
+    rebuilt: dict[str, float] = field(default_factory=dict)
+
+
 def hold_eyes(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
-              vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None
-              ) -> dict[str, tuple[int, np.ndarray]]:
+              vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None = None,
+              frame: tuple[np.ndarray, np.ndarray] | None = None) -> HeldEyes:
     """The learned targets (K, V, 3) for ``controls``, in place, as the rig ships them around
     the eyes: every eye's vertices still (they move only by gaze), each blink's eye drawn back
     (``blink_recesses``) and its lid kept off the drawn-back eye (``blink_clear_of_eyes``).
-    Returns the recesses, as ``blink_recesses``."""
+    With the head's (up, forward) ``frame``, a blink that, so held, leaves its eye showing is
+    rebuilt from the learned one (``rig.lid_shut.shut_blinks``) and held again."""
     if not eyes:
-        return {}
+        return HeldEyes()
     learned[:, still_ids_of(eyes, None)] = 0.0
+    row = {c: i for i, c in enumerate(controls)}
+    blinks = [c for c in BLINKS if c in row]
+    carried = {c: learned[row[c]].copy() for c in blinks} if frame is not None else {}
+    recess = _hold(learned, controls, eyes, vertices, faces, rigid)
+    if not carried:
+        return HeldEyes(recess)
+    held = {c: (learned[row[c]], recess[c][1] if c in recess else np.zeros(3)) for c in blinks}
+    rebuilt = shut_blinks(held, carried, eyes, vertices, faces, still_ids_of(eyes, rigid),
+                          *frame)
+    if not rebuilt:
+        return HeldEyes(recess)
+    names = list(rebuilt)
+    again = np.stack([rebuilt[c][1] for c in names])
+    recess = {c: x for c, x in recess.items() if c not in rebuilt}
+    recess.update(_hold(again, names, eyes, vertices, faces, rigid))
+    learned[[row[c] for c in names]] = again
+    return HeldEyes(recess, {c: rebuilt[c][0] for c in names})
+
+
+def _hold(learned: np.ndarray, controls: Sequence[str], eyes: Sequence[Eye],
+          vertices: np.ndarray, faces: np.ndarray, rigid: np.ndarray | None
+          ) -> dict[str, tuple[int, np.ndarray]]:
+    """``hold_eyes`` for targets whose eyes are already still: the blinks' recesses and their
+    lids pushed off the drawn-back eyes, in place; returns the recesses."""
     first = blink_recesses(learned, controls, eyes, vertices, faces, rigid)
     row = {c: i for i, c in enumerate(controls)}
-    blinks = {c: learned[row[c]] for c in ("eyeBlink_L", "eyeBlink_R") if c in row}
+    blinks = {c: learned[row[c]] for c in BLINKS if c in row}
     shifts = {c: first[c][1] for c in blinks if c in first}
     pushed = False
     for name, d in blink_clear_of_eyes(blinks, eyes, vertices, faces, rigid, shifts).items():

@@ -19,7 +19,9 @@ Stages (each timed into ``RigResult.timings``):
    (``model.correction``) and the corrective network's residual (skipped while the residual is
    untrained). ``--model paper`` runs the paper's network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
-   network's eye motion is suppressed for gaze, App. C); a blink draws its eyeball back
+   network's eye motion is suppressed for gaze, App. C); a blink that leaves its eye showing
+   gets its upper lid turned down over the eye from neutral (``rig.lid_shut``); a blink draws
+   its eyeball back
    rigidly by about as little as takes the lid's straight path out of it, and what is left of
    the lid inside is pushed out (``rig.blinks.hold_eyes``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
@@ -204,9 +206,14 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         learned, gaze_skin = _paper(net, meta, mesh, lm, controls, opts, timer), {}
 
     with timer("post"):
-        recess = hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids)
+        held = hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids,
+                         (lm.up, lm.forward))
+        recess = held.recess
         for e_i, shift in recess.values():
             info["eyes"][e_i]["blink_recess"] = float(np.linalg.norm(shift) / eyes[e_i].radius)
+        for name, share in held.rebuilt.items():
+            e_i = next(i for i, e in enumerate(eyes) if e.suffix == name[-2:])
+            info["eyes"][e_i]["blink_rebuilt_open"] = round(share, 3)
         jaw = _jaw_motion(asset, mesh, lm, learned, controls, oral_ids)
         if len(oral_ids):
             learned[:, oral_ids] = mo.rigid_deltas(mesh.vertices[oral_ids], jaw.rotations,
