@@ -196,12 +196,13 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
 
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     """What `rig` and `eval` run by default on a real head: the prior at full resolution, plus
-    the bundled correction at every vertex's matched template point."""
+    the bundled correction at every vertex's matched template point, its slivers tied."""
     from toporig_cli.core.weld import weld
     from toporig_cli.eval.baselines import Head, TopoRigMethod
     from toporig_cli.io import load_asset
     from toporig_cli.landmarks.pipeline import detect_asset_landmarks
     from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.rig.slivers import sliver_groups, tie_slivers
 
     asset = load_asset(EXAMPLE)
     mesh = weld(asset)
@@ -210,7 +211,11 @@ def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     got = TopoRigMethod().predict(head, CONTROLS)
     prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
     term = load_correction().term(prior, bundled_template().faces)
-    np.testing.assert_allclose(got, prior.deltas + term, atol=1e-6)
+    expected = (prior.deltas + term).astype(np.float32)
+    tied = sliver_groups(mesh.vertices, mesh.faces)
+    tie_slivers(expected, tied)
+    assert 0 < len(tied[0]) < 100
+    np.testing.assert_allclose(got, expected, atol=1e-6)
     moved = np.linalg.norm(term, axis=2).max(1)
     shape = np.linalg.norm(prior.deltas, axis=2).max(1)
     assert (moved > 0.02 * shape).all() and (moved < 0.4 * shape).all()  # not a new shape

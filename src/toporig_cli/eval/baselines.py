@@ -48,7 +48,8 @@ class Head:
         name: for messages.
         rig_inputs: the welded mesh and ``LandmarkSet`` the rig works from, when the head was
             read from a file (``eval --heads``): ``toporig`` then holds the eyes as ``rig`` does
-            (``rig.blinks.hold_eyes``), a blink's eye drawn back with it.
+            (``rig.blinks.hold_eyes``), a blink's eye drawn back with it, and ties the slivers
+            (``rig.slivers``).
     """
 
     vertices: np.ndarray
@@ -207,25 +208,34 @@ class TopoRigMethod(Method):
                                        mesh_inputs(verts, faces, lmk, head.up, head.forward),
                                        deltas, prior.confidence, tuple(controls),
                                        device=self.device, fourier=self.fourier)
-        return _held_eyes(deltas, tuple(controls), head)
+        return _as_rigged(deltas, tuple(controls), head)
 
 
-def _held_eyes(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.ndarray:
-    """``deltas`` with the eyes held as ``rig`` holds them, where the head has rig inputs."""
+def _as_rigged(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.ndarray:
+    """``deltas`` as ``rig`` ships them: the slivers tied (``rig.slivers``) and, where the
+    head has rig inputs, the eyes held first (``rig.blinks.hold_eyes``)."""
+    from toporig_cli.rig.slivers import sliver_groups, tie_slivers
+
     if head.rig_inputs is None:
-        return deltas
-    from toporig_cli.rig.eyes import find_eyes
+        out = np.array(deltas, np.float32)
+        tie_slivers(out, sliver_groups(head.vertices, head.faces))
+        return out
     from toporig_cli.rig.blinks import hold_eyes
+    from toporig_cli.rig.eyes import find_eyes
 
     mesh, lm = head.rig_inputs
+    out = np.array(deltas, np.float32)
     try:
         eyes = find_eyes(mesh, lm)
     except LandmarkError:
-        return deltas
-    out = np.array(deltas, np.float32)
-    held = hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces, frame=(lm.up, lm.forward))
-    for name, (e_i, shift) in held.recess.items():
-        out[controls.index(name), eyes[e_i].vertices] += shift.astype(np.float32)
+        eyes = []
+    if eyes:
+        held = hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces,
+                         frame=(lm.up, lm.forward))
+        for name, (e_i, shift) in held.recess.items():
+            out[controls.index(name), eyes[e_i].vertices] += shift.astype(np.float32)
+    still = np.concatenate([e.vertices for e in eyes]) if eyes else None
+    tie_slivers(out, sliver_groups(mesh.vertices, mesh.faces, still))
     return out
 
 

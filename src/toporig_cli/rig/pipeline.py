@@ -179,6 +179,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.rig import mouth as mo
     from toporig_cli.rig.assemble import HeadParts, assemble_targets
     from toporig_cli.rig.blinks import hold_eyes
+    from toporig_cli.rig.slivers import sliver_groups, tie_slivers
 
     opts = options or RigOptions()
     if net is None or isinstance(net, (str, Path)):
@@ -224,6 +225,9 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
                                          info)
         targets = assemble_targets(names, sources, learned, controls, jaw, recess, parts, mesh,
                                    lm, gaze_skin, opts.gaze_max_deg, info)
+        tie_slivers(targets.deltas, sliver_groups(
+            mesh.vertices, mesh.faces, np.concatenate([np.asarray(eye_ids, np.int64),
+                                                       np.asarray(oral_ids, np.int64)])))
     del learned
     result = RigResult(names=names, controls=tuple(s[0] if s else n for n, s in
                                                    zip(names, sources)),
