@@ -37,8 +37,12 @@ def test_scores_per_method(scored):
     assert methods["toporig"]["checkable"] == methods["zero"]["checkable"] > 0
     # zero's blinks leave the whole eye showing; toporig's shut it (measured: 1%)
     assert methods["zero"]["blink_open"] == 1.0 and methods["toporig"]["blink_open"] < 0.05
+    # zero never folds or tears; toporig's rig of head.glb tears 3 of 45 (jawOpen, mouthClose
+    # and mouthRollUpper at the lip corners; 23 before slivers were tied)
+    assert methods["zero"]["folded_torn"] == 0.0 and methods["toporig"]["folded_torn"] < 0.15
     (head,) = doc["heads"]
     assert head["path"].endswith("head.glb") and not head["error"] and not head["failures"]
+    assert head["torn"]["zero"] == [] and "jawOpen" in head["torn"]["toporig"]
     zero = head["reports"]["zero"]
     assert [r["control"] for r in zero["rows"]] == list(LEARNED)
     assert {r["status"] for r in zero["rows"]} == {"dead", "not checkable"}

@@ -218,11 +218,11 @@ def _eval_heads(items: list[str], built: list, out: Path, up: str | None,
                               highlight=False)
     t = Table(title=f"TopoRig perceptual check on {len(paths)} unrigged head(s)")
     for col in ("method", "mean score", "passed / checkable", "eye open at full blink",
-                "s / head"):
+                "folded/torn", "s / head"):
         t.add_column(col, justify="left" if col == "method" else "right")
     for m, s in run.summary().items():
         t.add_row(m, f"{s['score']:.3f}", f"{s['passed']} / {s['checkable']}",
-                  share_percent(s["blink_open"]),
+                  share_percent(s["blink_open"]), share_percent(s["folded_torn"]),
                   f"{s['seconds_per_head']:.2f}")
     _wide().print(t)
     per = Table(title="score per head")

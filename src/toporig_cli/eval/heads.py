@@ -8,7 +8,8 @@ head's 45 learned controls (gaze is rigid, no method's job) and its targets are 
 as ``toporig check`` checks a rigged file: framed on the face, a target moving under
 ``DEAD_FRACTION`` of the face height is dead. Landmarks are detected once per head and shared by
 the methods and the check, so every method sees the same head, frame and camera. ``zero`` is
-all dead (score 0): a sanity floor.
+all dead (score 0): a sanity floor. Each method's targets are also tested for folding or tearing
+(``eval.metrics.folded_or_torn``, as ``eval --data`` does), which needs no answer either.
 """
 
 from __future__ import annotations
@@ -36,11 +37,13 @@ class HeadScore:
         seconds: method -> seconds its prediction of the 45 controls took.
         failures: method -> why it could not rig the head.
         error: why the head itself could not be scored (unreadable, no face), else "".
+        torn: method -> its targets that fold or tear (``eval.metrics.folded_or_torn``).
     """
 
     path: str
     reports: dict[str, CheckReport] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
+    torn: dict[str, list[str]] = field(default_factory=dict)
     failures: dict[str, str] = field(default_factory=dict)
     error: str = ""
 
@@ -55,8 +58,8 @@ class HeadsRun:
     def summary(self) -> dict[str, dict]:
         """Per method: mean score over the heads it was scored on, passing and checkable
         controls summed over heads, mean share of the eye its blinks leave showing at full
-        weight (``eval.lid_closure``; NaN where no eye was found), mean prediction seconds per
-        head, heads scored/failed."""
+        weight (``eval.lid_closure``; NaN where no eye was found), share of its targets that
+        fold or tear, mean prediction seconds per head, heads scored/failed."""
         out = {}
         for m in self.methods:
             reps = [h.reports[m] for h in self.heads if m in h.reports]
@@ -64,10 +67,13 @@ class HeadsRun:
             ok = np.isfinite(scores)
             secs = [h.seconds[m] for h in self.heads if m in h.seconds]
             shut = [v for r in reps for v in r.blinks_open.values()]
+            torn = [len(h.torn[m]) for h in self.heads if m in h.torn]
             out[m] = {"score": float(scores[ok].mean()) if ok.any() else float("nan"),
                       "passed": sum(sum(c.passed for c in r.checkable) for r in reps),
                       "checkable": sum(len(r.checkable) for r in reps),
                       "blink_open": float(np.mean(shut)) if shut else float("nan"),
+                      "folded_torn": (sum(torn) / (len(torn) * len(ctl.LEARNED)) if torn
+                                      else float("nan")),
                       "seconds_per_head": float(np.mean(secs)) if secs else float("nan"),
                       "heads": len(reps),
                       "failed": sum(m in h.failures for h in self.heads)}
@@ -78,7 +84,7 @@ class HeadsRun:
         return {"format": "toporig-eval-heads/1", "controls": list(ctl.LEARNED),
                 "methods": self.summary(),
                 "heads": [{"path": h.path, "error": h.error, "seconds": h.seconds,
-                           "failures": h.failures,
+                           "failures": h.failures, "torn": h.torn,
                            "reports": {m: r.to_json() for m, r in h.reports.items()}}
                           for h in self.heads]}
 
@@ -115,8 +121,11 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
     ``on_target(info)`` is called once per control per method (failed methods included) for
     progress.
     """
+    from toporig_cli.eval.metrics import folded_or_torn, mm_scale
+
     head, neutral = load_head(path, up, forward)
     res = HeadScore(str(path))
+    scale = mm_scale(neutral.landmarks.head_height)
     names = list(ctl.LEARNED)
     for m in methods:
         t0 = time.perf_counter()
@@ -129,6 +138,8 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
                     on_target(f"{m.name} failed")
             continue
         res.seconds[m.name] = time.perf_counter() - t0
+        res.torn[m.name] = [n for n, d in zip(names, deltas)
+                            if folded_or_torn(head.vertices, head.faces, d, scale)]
         rig = replace(neutral, names=names, deltas=deltas)
         res.reports[m.name] = check_rig(
             rig, on_target=None if on_target is None else lambda c, m=m.name: on_target(
@@ -178,14 +189,15 @@ def heads_markdown(run: HeadsRun) -> str:
              f"Each method rigs the {len(ctl.LEARNED)} learned controls of every head; each "
              "target is checked with `toporig check`'s rule (MediaPipe blendshape classifier, "
              "face-framed renders). Score = passing / checkable controls; the method's score is "
-             "the mean over heads.", "",
-             "| method | mean score | passed / checkable | eye open at full blink | heads | "
-             "s / head |",
-             "|---|---:|---:|---:|---:|---:|"]
+             "the mean over heads. Folded/torn = share of the targets with more than 0.5% of "
+             "their moving faces flipped or an edge stretched past 3x.", "",
+             "| method | mean score | passed / checkable | eye open at full blink | "
+             "folded/torn | heads | s / head |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for m, s in summ.items():
         lines.append(f"| {m} | {s['score']:.3f} | {s['passed']} / {s['checkable']} | "
-                     f"{share_percent(s['blink_open'])} | {s['heads']} | "
-                     f"{s['seconds_per_head']:.2f} |")
+                     f"{share_percent(s['blink_open'])} | {share_percent(s['folded_torn'])} | "
+                     f"{s['heads']} | {s['seconds_per_head']:.2f} |")
     lines += ["", "| head | " + " | ".join(run.methods) + " |",
               "|---|" + "---:|" * len(run.methods)]
     for h in run.heads:
