@@ -63,9 +63,10 @@ def test_wide_cartoon_eyes_get_longer_blinks_and_the_example_head_about_its_own(
     assert np.allclose(head, 1.0)
 
 
-def test_lengthened_blinks_keep_the_lids_off_the_eyeballs() -> None:
-    """The whole rig on the cartoon: at full weight no lid vertex that was outside its
-    eyeball ends inside it (the eye's surface ray-cast, cornea included)."""
+def test_the_cartoons_shut_blinks_keep_the_lids_off_the_eyeballs() -> None:
+    """The whole rig on the cartoon (its wide-eyed blinks turned shut, ``rig.lid_shut``): at
+    full weight no lid vertex that was outside its eyeball ends inside it (the eye's surface
+    ray-cast, cornea included)."""
     pytest.importorskip("mediapipe")
     from toporig_cli.rig.eyes import find_eyes
     from toporig_cli.rig.lid_follow import lid_penetration
@@ -133,6 +134,21 @@ def test_closed_lids_cover_the_cornea(cartoon_blinks) -> None:
         counts[eye.side] = (iris_pixels(0.0), iris_pixels(1.0))
     print("iris pixels (neutral, shut)", counts)
     assert all(neutral > 1000 and shut < 0.05 * neutral for neutral, shut in counts.values())
+
+
+def test_the_cartoons_blinks_are_turned_shut_and_neither_fold_nor_tear(cartoon_blinks) -> None:
+    """The cartoon's eyes open 1.4x as wide as the template's. The rig turns their upper lids
+    shut (``rig.lid_shut``) instead of lengthening the carried blinks, which tore both (edges
+    of 3.5-5 mm stretched by 7-15 mm)."""
+    from toporig_cli.eval.metrics import folded_or_torn, mm_scale
+
+    res, _ = cartoon_blinks
+    rebuilt = {e["side"]: e.get("blink_rebuilt_open") for e in res.info["eyes"]}
+    assert all(share and share > 0.1 for share in rebuilt.values()), rebuilt
+    scale = mm_scale(res.landmarks.head_height)
+    for name in ("eyeBlink_L", "eyeBlink_R"):
+        d = res.deltas[res.names.index(name)]
+        assert not folded_or_torn(res.welded.vertices, res.welded.faces, d, scale), name
 
 
 def test_the_eye_stays_behind_the_lid_all_through_a_blink(cartoon_blinks) -> None:

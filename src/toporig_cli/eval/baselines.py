@@ -188,11 +188,13 @@ class TopoRigMethod(Method):
     def predict(self, head: Head, controls: tuple[str, ...]) -> np.ndarray:
         from toporig_cli.model.inputs import mesh_inputs
         from toporig_cli.model.correction import corrected_deltas
-        from toporig_cli.prior.expressions import transfer_expressions
+        from toporig_cli.prior.expressions import PriorConfig, transfer_expressions
+        from toporig_cli.rig.lid_shut import turns_every_lid
         from toporig_cli.rig.predict import correct_prior, predict_displacements
 
         _ict_indices(controls)
         self._check(head)
+        eyes = _rig_eyes(head)
         verts = np.asarray(head.vertices, np.float64)
         faces = np.asarray(head.faces, np.int64)
         lmk = head.landmarks if self.use_landmarks else None
@@ -201,19 +203,21 @@ class TopoRigMethod(Method):
                                            tuple(controls), device=self.device,
                                            fourier=self.fourier)
         else:
-            prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls))
+            prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls),
+                                         config=PriorConfig(close_lids=not turns_every_lid(eyes)))
             deltas = corrected_deltas(prior, self.correction)
             if not self.net.residual_is_zero():
                 deltas = correct_prior(self.net,
                                        mesh_inputs(verts, faces, lmk, head.up, head.forward),
                                        deltas, prior.confidence, tuple(controls),
                                        device=self.device, fourier=self.fourier)
-        return _as_rigged(deltas, tuple(controls), head)
+        return _as_rigged(deltas, tuple(controls), head, eyes)
 
 
-def _as_rigged(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.ndarray:
+def _as_rigged(deltas: np.ndarray, controls: tuple[str, ...], head: Head, eyes: list
+               ) -> np.ndarray:
     """``deltas`` as ``rig`` ships them: the slivers tied (``rig.slivers``) and, where the
-    head has rig inputs, the eyes held first (``rig.blinks.hold_eyes``)."""
+    head has rig inputs, its ``eyes`` (``_rig_eyes``) held first (``rig.blinks.hold_eyes``)."""
     from toporig_cli.rig.slivers import sliver_groups, tie_slivers
 
     if head.rig_inputs is None:
@@ -221,14 +225,9 @@ def _as_rigged(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.
         tie_slivers(out, sliver_groups(head.vertices, head.faces))
         return out
     from toporig_cli.rig.blinks import hold_eyes
-    from toporig_cli.rig.eyes import find_eyes
 
     mesh, lm = head.rig_inputs
     out = np.array(deltas, np.float32)
-    try:
-        eyes = find_eyes(mesh, lm)
-    except LandmarkError:
-        eyes = []
     if eyes:
         held = hold_eyes(out, controls, eyes, mesh.vertices, mesh.faces,
                          frame=(lm.up, lm.forward))
@@ -237,6 +236,19 @@ def _as_rigged(deltas: np.ndarray, controls: tuple[str, ...], head: Head) -> np.
     still = np.concatenate([e.vertices for e in eyes]) if eyes else None
     tie_slivers(out, sliver_groups(mesh.vertices, mesh.faces, still))
     return out
+
+
+def _rig_eyes(head: Head) -> list:
+    """The eyes ``rig`` finds on a head read from a file (``rig.eyes.find_eyes``); none for a
+    data set's head or where none is found."""
+    if head.rig_inputs is None:
+        return []
+    from toporig_cli.rig.eyes import find_eyes
+
+    try:
+        return find_eyes(*head.rig_inputs)
+    except LandmarkError:
+        return []
 
 
 def parse_methods(spec: str | None) -> tuple[str, ...]:

@@ -87,6 +87,14 @@ class Opening:
     bottom: np.ndarray
 
 
+def turns_every_lid(eyes: Sequence[Eye]) -> bool:
+    """Whether a blink that leaves its eye open can be rebuilt on every eye (two eyes, each
+    with its own triangles): then the prior need not lengthen the blinks of wide eyes
+    (``prior.lids``, whose lengthened lids tore on the cartoon and made spikes), since the turn
+    shuts them with the lid's stretch spread over its band."""
+    return len(eyes) == 2 and all(len(e.vertices) for e in eyes)
+
+
 def shut_blinks(held: dict[str, tuple[np.ndarray, np.ndarray]],
                 carried: dict[str, np.ndarray], eyes: Sequence[Eye], vertices: np.ndarray,
                 faces: np.ndarray, still_ids: np.ndarray, up: np.ndarray, forward: np.ndarray

@@ -202,7 +202,8 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
 
     controls = sorted({s for src in sources for s in src if s in LEARNED}, key=ICT_NAMES.index)
     if net.corrective:
-        learned, gaze_skin = _corrected(net, meta, mesh, lm, controls, opts, timer, info)
+        learned, gaze_skin = _corrected(net, meta, mesh, lm, controls, opts, timer, info,
+                                        eyes)
     else:
         learned, gaze_skin = _paper(net, meta, mesh, lm, controls, opts, timer), {}
 
@@ -355,21 +356,24 @@ def _inner_mouth(asset: Asset, parts: HeadParts, mesh: WeldedMesh, lm: LandmarkS
 
 
 def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
-               controls: list[str], opts: RigOptions, timer: _Timer, info: dict
-               ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The default model: the correspondence prior (stage ``prior``), plus the bundled
-    template-space correction (``model.correction``) and the network's residual (stage
+               controls: list[str], opts: RigOptions, timer: _Timer, info: dict,
+               eyes: list[Eye]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The default model: the correspondence prior (stage ``prior``; blinks lengthened for wide
+    eyes only where ``eyes`` cannot have their lids turned shut, ``rig.lid_shut``), plus the
+    bundled template-space correction (``model.correction``) and the network's residual (stage
     ``network``; skipped when the residual is untrained). Returns the (K, V, 3) learned deltas
     and the prior's skin motion of the gaze controls."""
     from toporig_cli.model.correction import corrected_deltas, load_correction
     from toporig_cli.model.inputs import mesh_inputs
-    from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.prior.expressions import PriorConfig, transfer_expressions
+    from toporig_cli.rig.lid_shut import turns_every_lid
     from toporig_cli.rig.predict import correct_prior, fourier_from_meta
 
     gaze = [g for g in GAZE if opts.gaze and opts.gaze_mode == "follow"]
     with timer("prior"):
         prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points,
-                                     tuple(controls) + tuple(gaze))
+                                     tuple(controls) + tuple(gaze),
+                                     config=PriorConfig(close_lids=not turns_every_lid(eyes)))
         k = len(controls)
         learned = corrected_deltas(prior)[:k]
     parts = ["prior"] + (["correction"] if load_correction() is not None else []) \
