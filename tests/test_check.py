@@ -52,6 +52,10 @@ def test_report_covers_every_target(checked):
     assert set(report["blinks_open"]) == {"eyeBlink_L", "eyeBlink_R"}
     assert max(report["blinks_open"].values()) < 0.05
     assert "eye left showing at full blink" in (out / "check.md").read_text()
+    # folding or tearing: jawOpen and mouthClose stretch the lip corners (ICT's own targets
+    # do too); 23 of the 45 learned targets tore before sliver edges were tied (rig.slivers)
+    assert "jawOpen" in report["torn"] and len(report["torn"]) <= 6
+    assert "fold or tear: jawOpen" in (out / "check.md").read_text()
     assert (out / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -42,7 +42,8 @@ def test_scores_per_method(scored):
     assert methods["zero"]["folded_torn"] == 0.0 and methods["toporig"]["folded_torn"] < 0.15
     (head,) = doc["heads"]
     assert head["path"].endswith("head.glb") and not head["error"] and not head["failures"]
-    assert head["torn"]["zero"] == [] and "jawOpen" in head["torn"]["toporig"]
+    assert head["reports"]["zero"]["torn"] == []
+    assert "jawOpen" in head["reports"]["toporig"]["torn"]
     zero = head["reports"]["zero"]
     assert [r["control"] for r in zero["rows"]] == list(LEARNED)
     assert {r["status"] for r in zero["rows"]} == {"dead", "not checkable"}

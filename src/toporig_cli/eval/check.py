@@ -148,6 +148,9 @@ class CheckReport:
     blinks_open: dict[str, float] = field(default_factory=dict)
     """Per blink target, the share of its eye a front view still sees at full weight
     (``eval.lid_closure``; 0: shut)."""
+    torn: list[str] = field(default_factory=list)
+    """The targets that fold or tear (``eval.metrics.folded_or_torn``: more than 0.5% of the
+    moving faces flipped, or an edge stretched past 3x)."""
 
     @property
     def checkable(self) -> list[ControlCheck]:
@@ -169,7 +172,8 @@ class CheckReport:
         return (f"score {self.score:.2f}: {len(rows) - len(fails)} of {len(rows)} checkable "
                 f"controls pass, {unseen} not checkable"
                 + (f"; failing: {', '.join(fails)}" if fails else "")
-                + (f"; eye left showing at full blink: {shut}" if shut else ""))
+                + (f"; eye left showing at full blink: {shut}" if shut else "")
+                + (f"; fold or tear: {', '.join(self.torn)}" if self.torn else ""))
 
     def to_json(self) -> dict:
         """A JSON-ready dict: file, score, counts, rows and the rule constants."""
@@ -180,7 +184,7 @@ class CheckReport:
                 "rule": {"top": TOP, "min_rise": RISE, "swap_margin": RISE,
                          "dead_fraction_of_face_height": DEAD_FRACTION,
                          "render_size": RENDER_SIZE},
-                "blinks_open": dict(self.blinks_open),
+                "blinks_open": dict(self.blinks_open), "torn": list(self.torn),
                 "rows": [asdict(r) for r in self.rows]}
 
 
@@ -225,13 +229,18 @@ def check_rig(rig: LoadedRig, controls: Sequence[str] | None = None,
     if rows is None:
         raise LandmarkError(f"{rig.path}: the blendshape classifier finds no face on the "
                             "neutral render")
+    from toporig_cli.eval.metrics import folded_or_torn, mm_scale
+
+    names = [rig.names[i] for i in sel]
     shut = {}
     if rig.welded is not None:
         from toporig_cli.eval.lid_closure import blinks_left_open
 
-        names = [rig.names[i] for i in sel]
         shut = blinks_left_open(rig.welded, lm, names, rig.deltas[sel])
-    return CheckReport(str(rig.path), rows, shut)
+    scale = mm_scale(lm.head_height)
+    torn = [n for n, d in zip(names, rig.deltas[sel])
+            if folded_or_torn(rig.vertices, rig.faces, d, scale)]
+    return CheckReport(str(rig.path), rows, shut, torn)
 
 
 def check_targets(vertices: np.ndarray, faces: np.ndarray, names: Sequence[str],

@@ -8,7 +8,7 @@ head's 45 learned controls (gaze is rigid, no method's job) and its targets are 
 as ``toporig check`` checks a rigged file: framed on the face, a target moving under
 ``DEAD_FRACTION`` of the face height is dead. Landmarks are detected once per head and shared by
 the methods and the check, so every method sees the same head, frame and camera. ``zero`` is
-all dead (score 0): a sanity floor. Each method's targets are also tested for folding or tearing
+all dead (score 0): a sanity floor. The check also tests each target for folding or tearing
 (``eval.metrics.folded_or_torn``, as ``eval --data`` does), which needs no answer either.
 """
 
@@ -37,13 +37,11 @@ class HeadScore:
         seconds: method -> seconds its prediction of the 45 controls took.
         failures: method -> why it could not rig the head.
         error: why the head itself could not be scored (unreadable, no face), else "".
-        torn: method -> its targets that fold or tear (``eval.metrics.folded_or_torn``).
     """
 
     path: str
     reports: dict[str, CheckReport] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
-    torn: dict[str, list[str]] = field(default_factory=dict)
     failures: dict[str, str] = field(default_factory=dict)
     error: str = ""
 
@@ -67,13 +65,12 @@ class HeadsRun:
             ok = np.isfinite(scores)
             secs = [h.seconds[m] for h in self.heads if m in h.seconds]
             shut = [v for r in reps for v in r.blinks_open.values()]
-            torn = [len(h.torn[m]) for h in self.heads if m in h.torn]
+            torn = sum(len(r.torn) for r in reps), sum(len(r.rows) for r in reps)
             out[m] = {"score": float(scores[ok].mean()) if ok.any() else float("nan"),
                       "passed": sum(sum(c.passed for c in r.checkable) for r in reps),
                       "checkable": sum(len(r.checkable) for r in reps),
                       "blink_open": float(np.mean(shut)) if shut else float("nan"),
-                      "folded_torn": (sum(torn) / (len(torn) * len(ctl.LEARNED)) if torn
-                                      else float("nan")),
+                      "folded_torn": torn[0] / torn[1] if torn[1] else float("nan"),
                       "seconds_per_head": float(np.mean(secs)) if secs else float("nan"),
                       "heads": len(reps),
                       "failed": sum(m in h.failures for h in self.heads)}
@@ -84,7 +81,7 @@ class HeadsRun:
         return {"format": "toporig-eval-heads/1", "controls": list(ctl.LEARNED),
                 "methods": self.summary(),
                 "heads": [{"path": h.path, "error": h.error, "seconds": h.seconds,
-                           "failures": h.failures, "torn": h.torn,
+                           "failures": h.failures,
                            "reports": {m: r.to_json() for m, r in h.reports.items()}}
                           for h in self.heads]}
 
@@ -121,11 +118,8 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
     ``on_target(info)`` is called once per control per method (failed methods included) for
     progress.
     """
-    from toporig_cli.eval.metrics import folded_or_torn, mm_scale
-
     head, neutral = load_head(path, up, forward)
     res = HeadScore(str(path))
-    scale = mm_scale(neutral.landmarks.head_height)
     names = list(ctl.LEARNED)
     for m in methods:
         t0 = time.perf_counter()
@@ -138,8 +132,6 @@ def score_head(path: Path, methods: Sequence[Method], up: np.ndarray | None = No
                     on_target(f"{m.name} failed")
             continue
         res.seconds[m.name] = time.perf_counter() - t0
-        res.torn[m.name] = [n for n, d in zip(names, deltas)
-                            if folded_or_torn(head.vertices, head.faces, d, scale)]
         rig = replace(neutral, names=names, deltas=deltas)
         res.reports[m.name] = check_rig(
             rig, on_target=None if on_target is None else lambda c, m=m.name: on_target(
