@@ -1,4 +1,6 @@
-import sys, json, numpy as np
+"""The folded/torn count per method on heads, as `eval --heads` predicts them (its folded/torn
+column now gives the same share). Usage: python torn_by_method.py OUT.json HEAD..."""
+import sys, json
 from pathlib import Path
 from toporig_cli.eval.heads import load_head
 from toporig_cli.eval.baselines import make_methods
