@@ -15,11 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from toporig_cli.controls import to_ict_name
+from toporig_cli.controls import BLINKS, to_ict_name
 
 VIEW_PX = 256
 VIEW_MARGIN = 1.6
-BLINKS = ("eyeBlink_L", "eyeBlink_R")
 
 
 def eye_rays(vertices: np.ndarray, landmarks, eye) -> tuple[np.ndarray, np.ndarray]:

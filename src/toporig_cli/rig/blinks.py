@@ -21,21 +21,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from toporig_cli.controls import BLINKS
 from toporig_cli.rig.eyes import Eye
-from toporig_cli.rig.lid_follow import (
-    INSIDE_TOLERANCE,
-    NEIGHBOURHOOD,
-    TUCKED,
-    blink_clear_of_eyes,
-    exposed,
-    eye_points,
-    eye_triangles,
-    ray_cast_surface,
-    still_ids_of,
-)
+from toporig_cli.rig.lid_follow import (INSIDE_TOLERANCE, NEIGHBOURHOOD, TUCKED,
+                                        blink_clear_of_eyes, exposed, eye_points, eye_triangles,
+                                        ray_cast_surface, still_ids_of)
 from toporig_cli.rig.lid_shut import shut_blinks
 
-BLINKS = ("eyeBlink_L", "eyeBlink_R")
 RECESS_MAX = 0.4
 RECESS_STEP = 0.025
 """A blink draws its eye back along the eye's axis by up to ``RECESS_MAX`` radii at full weight,
