@@ -150,6 +150,26 @@ def test_find_eyes_with_detected_landmarks(ict_dir: Path):
         assert set(eye.vertices.tolist()) == set(wm[ict_ids].tolist())
 
 
+def test_find_eyes_seen_narrower_than_they_are(ict_dir: Path):
+    """On huge caricature eyes the detector puts the eye corners 20-25% too close together;
+    each eye's landmarks drawn 35% toward its iris, ICT's eyeball layers are still found, not
+    an eyeball inserted over them (with an eyeball's bounding box capped at 2.5 eye widths,
+    as it was, they were not)."""
+    from dataclasses import replace
+
+    mesh = ict_welded(ict_dir)
+    lm = ict_landmarks(ict_dir, mesh)
+    pts = lm.points.copy()
+    for iris in (468, 473):
+        near = np.linalg.norm(pts - pts[iris], axis=1) < 2.0
+        pts[near] = pts[iris] + 0.65 * (pts[near] - pts[iris])
+    eyes = find_eyes(mesh, replace(lm, points=pts))
+    wm = mesh.corner_maps[0]
+    for eye, ict_ids in zip(eyes, (EYEBALL_POS_X, EYEBALL_NEG_X)):
+        assert not eye.fused
+        assert set(eye.vertices.tolist()) == set(wm[ict_ids].tolist())
+
+
 def test_find_eyes_on_rotated_ict(ict_dir: Path):
     v, f = ict_neutral(ict_dir)
     rot = random_rotation(7)

@@ -42,6 +42,11 @@ NOSE_TIP = 1
 
 log = logging.getLogger(__name__)
 
+MAX_EYE_DIAG = 3.5
+"""An eye's component has a bounding-box diagonal under this many eye widths (the landmarks'):
+a whole eyeball as wide as the eye spans 3.46. At 2.5, the huge eyes of caricatures, which the
+detector sees 20-25% narrower than they are, were not found: an eyeball was inserted over the
+head's own, or the visible outer layer was left out, and the blinks did not close."""
 MARGIN_MIN_FOUND = 8
 """Lid-margin landmarks (of 16) that place and size an eye whose corners and iris are lost."""
 
@@ -90,9 +95,9 @@ def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
     """Locate both eyes: group their components, fit the spheres, insert missing eyeballs.
 
     A welded component joins an eye when it is eyeball-like around that eye's iris landmark:
-    it is not the face surface (bbox diagonal under 2.5x the eye width), its vertices lie at
-    0.5-1.15 radii (median; max 1.3) from the sphere centre, and it is round about the viewing
-    axis (its directions from the centre are centred on that axis within 0.25 and spread
+    it is not the face surface (bbox diagonal under ``MAX_EYE_DIAG`` eye widths), its vertices
+    lie at 0.5-1.15 radii (median; max 1.3) from the sphere centre, and it is round about the
+    viewing axis (its directions from the centre are centred on that axis within 0.25 and spread
     alike horizontally and vertically, ratio 0.5-2). Lashes (further out), lid-occlusion
     and tear-line strips (elongated across the eye) and the caruncle (off-axis) fail this.
     The sphere is fitted (trimmed least squares) to one component that passes the same test,
@@ -211,7 +216,7 @@ def _eye_from_components(mesh: WeldedMesh, tree: cKDTree, labels: np.ndarray, di
     near = np.asarray(tree.query_ball_point(p, 0.9 * width), dtype=np.int64)
     if len(near) == 0:
         return None
-    cands = [int(c) for c in np.unique(labels[near]) if diag[c] <= 2.5 * width]
+    cands = [int(c) for c in np.unique(labels[near]) if diag[c] <= MAX_EYE_DIAG * width]
     best = None
     for comp in cands:
         ids = np.flatnonzero(labels == comp)
@@ -246,7 +251,7 @@ def _eye_from_components(mesh: WeldedMesh, tree: cKDTree, labels: np.ndarray, di
     around = np.asarray(tree.query_ball_point(center, 1.3 * radius), dtype=np.int64)
     for comp in np.unique(labels[around]):
         comp = int(comp)
-        if comp == primary or diag[comp] > 2.5 * width or n_faces[comp] < 4:
+        if comp == primary or diag[comp] > MAX_EYE_DIAG * width or n_faces[comp] < 4:
             continue
         if _is_eye_layer(mesh.vertices[labels == comp], center, radius, u, a, b):
             grouped.append(comp)
