@@ -92,7 +92,7 @@ def test_signal_while_writing_leaves_nothing(tmp_path, sig):
 def test_sigterm_batch_jobs_2_keeps_finished_outputs(tmp_path):
     heads, out = tmp_path / "heads", tmp_path / "out"
     heads.mkdir()
-    for name in ("a", "b", "c"):
+    for name in "abcdefgh":  # enough that a loaded machine cannot finish them all first
         shutil.copy(HEAD, heads / f"{name}.glb")
     proc = _rig(str(heads), "--out-dir", str(out), "--jobs", "2", *CHEAP)
     lines: list[str] = []
@@ -112,7 +112,7 @@ def test_sigterm_batch_jobs_2_keeps_finished_outputs(tmp_path):
     assert finished
     kept = sorted(out.iterdir())
     assert not [p for p in kept if p.name.startswith(".") or p.suffix == ".tmp"], kept
-    assert {str(p) for p in kept} >= set(finished) and len(kept) < 3
+    assert {str(p) for p in kept} >= set(finished) and len(kept) < 8
     for p in kept:  # finished before the signal: intact, valid, readable by others
         assert p.stat().st_mode & 0o777 == 0o644
         assert _validator_errors(p) == 0
