@@ -4,12 +4,13 @@ that shuts is left alone."""
 import numpy as np
 
 from toporig_cli.rig.eyes import Eye
-from toporig_cli.rig.lid_shut import OPEN_LIMIT, front_view, seen_eye, shut_blinks
+from toporig_cli.rig.lid_shut import MIN_SEEN, OPEN_LIMIT, front_view, seen_eye, shut_blinks
 
 
-def _open_eye() -> tuple[np.ndarray, np.ndarray, Eye]:
-    """A unit eye behind a lid shell at 1.05 radii with a 30 deg tall, 90 deg wide opening; the
-    upper and lower lids meet beyond it, as at the corners of a real eye."""
+def _open_eye(tall: float = 15.0, wide: float = 45.0) -> tuple[np.ndarray, np.ndarray, Eye]:
+    """A unit eye behind a lid shell at 1.05 radii with an opening +-``tall`` deg high and
+    +-``wide`` deg across; the upper and lower lids meet beyond it, as at the corners of a real
+    eye."""
     import trimesh
 
     ball = trimesh.creation.icosphere(4)
@@ -21,7 +22,7 @@ def _open_eye() -> tuple[np.ndarray, np.ndarray, Eye]:
     quads = np.stack([grid[:-1, :-1], grid[1:, :-1], grid[1:, 1:], grid[:-1, 1:]], -1).reshape(-1, 4)
     centre_el = np.degrees(0.5 * (el[:-1, :-1] + el[1:, 1:])).reshape(-1)
     centre_az = np.degrees(0.5 * (az[:-1, :-1] + az[1:, 1:])).reshape(-1)
-    keep = ~((np.abs(centre_el) < 15) & (np.abs(centre_az) < 45))
+    keep = ~((np.abs(centre_el) < tall) & (np.abs(centre_az) < wide))
     quads = quads[keep]
     n = len(ball.vertices)
     v = np.r_[ball.vertices, shell]
@@ -72,3 +73,15 @@ def test_hold_eyes_rebuilds_an_open_blink_and_draws_the_eye_back():
     assert np.linalg.norm(moved[n:] - shift, axis=1).min() > 0.99
     untouched = np.zeros((1, len(v), 3), np.float32)
     assert hold_eyes(untouched, ("eyeBlink_L",), [eye], v, faces).rebuilt == {}
+
+
+def test_an_eye_the_front_view_barely_sees_is_left_alone():
+    """A slit of an opening (a hidden layer taken for the eye looks like this): too few rays
+    see the eye for its open share to mean anything, so the blink is not rebuilt."""
+    v, faces, eye = _open_eye(tall=3.0, wide=3.0)
+    up, forward = np.array([0, 1.0, 0]), np.array([0, 0, 1.0])
+    view = front_view(eye, v, faces, up, forward)
+    assert 0 < len(seen_eye(v, faces, view)) < MIN_SEEN * len(view.origins)
+    still = np.zeros((len(v), 3))
+    assert shut_blinks({"eyeBlink_L": (still, np.zeros(3))}, {"eyeBlink_L": still}, [eye], v,
+                       faces, eye.vertices, up, forward) == {}

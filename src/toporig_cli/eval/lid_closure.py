@@ -19,6 +19,10 @@ from toporig_cli.controls import BLINKS, to_ict_name
 
 VIEW_PX = 256
 VIEW_MARGIN = 1.6
+MIN_SEEN = 0.005
+"""An eye is measured only when its neutral front view shows it on at least this share of the
+pixels (an eye seen through a gap, or a hidden inner layer taken for the eye, is not: on a
+caricature mis-found that way, 4-45 px read "0% open" while the lids stayed open)."""
 
 
 def eye_rays(vertices: np.ndarray, landmarks, eye) -> tuple[np.ndarray, np.ndarray]:
@@ -58,7 +62,8 @@ def blinks_left_open(mesh, landmarks, names: Sequence[str], deltas: np.ndarray
                      ) -> dict[str, float]:
     """{blink target name: share of its eye still seen at full weight} for the targets among
     ``names`` (ICT or ARKit) that are blinks, with (K, V, 3) ``deltas`` on the welded ``mesh``;
-    {} when the eyes cannot be found (an eyeless sculpt)."""
+    {} when the eyes cannot be found (an eyeless sculpt); an eye the view barely sees
+    (``MIN_SEEN``) is left out."""
     from toporig_cli.errors import LandmarkError
     from toporig_cli.rig.eyes import find_eyes
 
@@ -78,6 +83,6 @@ def blinks_left_open(mesh, landmarks, names: Sequence[str], deltas: np.ndarray
         origins, dirs = eye_rays(v, landmarks, eye)
         delta = deltas[list(names).index(name)]
         seen = eye_pixels(v, f, eye, delta, 0.0, origins, dirs)
-        if seen:
+        if seen >= MIN_SEEN * len(origins):
             out[name] = eye_pixels(v, f, eye, delta, 1.0, origins, dirs) / seen
     return out

@@ -41,6 +41,9 @@ eye shows."""
 VIEW_PX = 128
 VIEW_SPAN = 1.4
 """The front view: ``VIEW_PX`` x ``VIEW_PX`` rays over +-``VIEW_SPAN`` radii about the eye."""
+MIN_SEEN = 0.005
+"""An eye its neutral front view shows on fewer rays than this share (a hidden layer taken for
+the eye) is left alone: its open share would be noise."""
 COLUMN = 0.1
 """Width (radii) of the columns in which the opening's top and bottom are measured."""
 LID_BAND = 1.5
@@ -113,7 +116,7 @@ def shut_blinks(held: dict[str, tuple[np.ndarray, np.ndarray]],
             continue
         view = front_view(eye, v, faces, up, forward)
         seen = seen_eye(v, faces, view)
-        if not len(seen):
+        if len(seen) < MIN_SEEN * len(view.origins):
             continue
         delta, shift = held[name]
         moved = v + delta
