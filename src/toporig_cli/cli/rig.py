@@ -263,6 +263,7 @@ def _single(src: Path, out: Path, preview: Path | None, opts, weights: Path | No
     val = ("" if run.validator is None else
            f", validator {run.validator['errors']} errors")
     eyes = ", ".join(f"{e['side']} {'inserted' if e['inserted'] else 'found'}"
+                     + (" (blink turned shut)" if "blink_rebuilt_open" in e else "")
                      for e in run.info.get("eyes", [])) or "none"
     console.print(f"{src} -> {out}: {run.targets} targets, {run.faces} faces, eyes {eyes}, "
                   f"mouth {run.info.get('mouth')}{val}, {t['total']:.1f}s ({stages})"
