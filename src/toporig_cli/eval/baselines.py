@@ -188,8 +188,8 @@ class TopoRigMethod(Method):
     def predict(self, head: Head, controls: tuple[str, ...]) -> np.ndarray:
         from toporig_cli.model.inputs import mesh_inputs
         from toporig_cli.model.correction import corrected_deltas
-        from toporig_cli.prior.expressions import PriorConfig, transfer_expressions
-        from toporig_cli.rig.lid_shut import turns_every_lid
+        from toporig_cli.prior.expressions import transfer_expressions
+        from toporig_cli.rig.lid_shut import prior_config
         from toporig_cli.rig.predict import correct_prior, predict_displacements
 
         _ict_indices(controls)
@@ -204,7 +204,7 @@ class TopoRigMethod(Method):
                                            fourier=self.fourier)
         else:
             prior = transfer_expressions(verts, faces, head.landmarks, tuple(controls),
-                                         config=PriorConfig(close_lids=not turns_every_lid(eyes)))
+                                         config=prior_config(eyes))
             deltas = corrected_deltas(prior, self.correction)
             if not self.net.residual_is_zero():
                 deltas = correct_prior(self.net,

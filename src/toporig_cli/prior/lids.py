@@ -14,7 +14,7 @@ rises toward that pair's across the eye (``gain_across_eye``). It only ever leng
 (``WIDER``), so a head the template fits is untouched.
 
 ``toporig rig`` lengthens blinks only on heads whose lids it cannot turn shut instead
-(``rig.lid_shut.turns_every_lid``: an eye without its own triangles, inserted into a sculpt):
+(``rig.lid_shut.prior_config``: an eye without its own triangles, inserted into a sculpt):
 lengthened, the cartoon's blinks tore and axis-aligned_2037's made a spike
 (``benchmarks/results/check_blink_turn``).
 

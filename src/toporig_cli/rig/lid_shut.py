@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from toporig_cli.prior.expressions import PriorConfig
 from toporig_cli.rig.eyes import Eye
 
 OPEN_LIMIT = 0.03
@@ -90,12 +91,12 @@ class Opening:
     bottom: np.ndarray
 
 
-def turns_every_lid(eyes: Sequence[Eye]) -> bool:
-    """Whether a blink that leaves its eye open can be rebuilt on every eye (two eyes, each
-    with its own triangles): then the prior need not lengthen the blinks of wide eyes
-    (``prior.lids``, whose lengthened lids tore on the cartoon and made spikes), since the turn
-    shuts them with the lid's stretch spread over its band."""
-    return len(eyes) == 2 and all(len(e.vertices) for e in eyes)
+def prior_config(eyes: Sequence[Eye]) -> PriorConfig:
+    """The prior's settings for a head with these ``eyes``: blinks of wide eyes are lengthened
+    (``prior.lids``) only where a blink that leaves its eye open cannot be rebuilt here (an eye
+    without its own triangles, or one missing), since lengthened lids tore on the cartoon and
+    made spikes, and the turn shuts them with the lid's stretch spread over its band."""
+    return PriorConfig(close_lids=not (len(eyes) == 2 and all(len(e.vertices) for e in eyes)))
 
 
 def shut_blinks(held: dict[str, tuple[np.ndarray, np.ndarray]],

@@ -19,18 +19,19 @@ Stages (each timed into ``RigResult.timings``):
    (``model.correction``) and the corrective network's residual (skipped while the residual is
    untrained). ``--model paper`` runs the paper's network alone, AU-chunked.
 6. ``post``: eye vertices get zero learned motion (rigid under every non-gaze control, and the
-   network's eye motion is suppressed for gaze, App. C); a blink that leaves its eye showing
-   gets its upper lid turned down over the eye from neutral (``rig.lid_shut``); a blink draws
-   its eyeball back
+   network's eye motion is suppressed for gaze, App. C); a blink draws its eyeball back
    rigidly by about as little as takes the lid's straight path out of it, and what is left of
-   the lid inside is pushed out (``rig.blinks.hold_eyes``); gaze = rigid rotations about each
+   the lid inside is pushed out (``rig.blinks.hold_eyes``); a blink that, so held, still leaves
+   its eye showing gets its upper lid turned down over the eye from neutral and is held again
+   (``rig.lid_shut``); gaze = rigid rotations about each
    sphere centre plus, with ``gaze_mode="follow"``, the lids: ICT's eyeLook skin motion carried
    by the prior, scaled to the applied angle and kept out of the turned eyeball
    (``rig.lid_follow``); the lower jaw's rigid motion per control is the Kabsch fit of the
    chin and lower-lip landmarks (only the 4 jaw controls move teeth, ``rig.mouth.JAW_CONTROLS``);
    the input's oral parts and every inserted part move by it, weighted by their jaw weight.
-7. ``names`` (``rig.assemble``): ICT order and names, or Apple's 52 ARKit names (browInnerUp and cheekPuff are
-   L + R sums, tongueOut moves the tongue forward out of the mouth).
+7. ``names`` (``rig.assemble``): ICT order and names, or Apple's 52 ARKit names (browInnerUp
+   and cheekPuff are L + R sums, tongueOut moves the tongue forward out of the mouth); then
+   every group of sliver edges takes one motion in every target (``rig.slivers``).
 
 Inner mouth policy: with no oral geometry in the input, the procedural mouth is inserted
 (``--no-mouth`` turns that off). With oral geometry, it is kept and jaw-coupled. With
@@ -365,15 +366,15 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
     and the prior's skin motion of the gaze controls."""
     from toporig_cli.model.correction import corrected_deltas, load_correction
     from toporig_cli.model.inputs import mesh_inputs
-    from toporig_cli.prior.expressions import PriorConfig, transfer_expressions
-    from toporig_cli.rig.lid_shut import turns_every_lid
+    from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.rig.lid_shut import prior_config
     from toporig_cli.rig.predict import correct_prior, fourier_from_meta
 
     gaze = [g for g in GAZE if opts.gaze and opts.gaze_mode == "follow"]
     with timer("prior"):
         prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points,
                                      tuple(controls) + tuple(gaze),
-                                     config=PriorConfig(close_lids=not turns_every_lid(eyes)))
+                                     config=prior_config(eyes))
         k = len(controls)
         learned = corrected_deltas(prior)[:k]
     parts = ["prior"] + (["correction"] if load_correction() is not None else []) \
