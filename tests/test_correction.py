@@ -113,6 +113,7 @@ def test_train_correction_cli_writes_a_loadable_correction(tmp_path: Path) -> No
     res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
                                    "correction"])
     assert res.exit_code == 0, res.output
+    assert not (run / "selection.json").exists()
     corr = load_correction(run / "prior_correction.safetensors")
     assert corr.meta["samples"] == 4  # 2 training identities x 2 streams
     assert corr.deltas.shape == (len(LEARNED), len(bundled_template().vertices), 3)
@@ -177,7 +178,7 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
     res = CliRunner().invoke(app, ["train", "--sums", str(sums), "--data", str(data), "--out",
                                    str(tmp_path / "d"), "--model", "correction"])
     assert isinstance(res.exception, InputError) and "not both" in str(res.exception)
-    for extra in (["--sums", str(sums)], ["--shrink", "10"]):
+    for extra in (["--sums", str(sums)], ["--shrink", "10"], ["--select-on", str(data)]):
         res = CliRunner().invoke(app, ["train", "--data", str(data), "--out",
                                        str(tmp_path / "f")] + extra)
         assert isinstance(res.exception, InputError) and "for --model correction" in str(
@@ -192,6 +193,49 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
                                        "--model", "correction"])
         assert isinstance(res.exception, WeightsError) and "\n" not in str(res.exception)
         assert not (tmp_path / "e").exists()
+
+
+def test_a_control_keeps_its_correction_only_where_it_beats_the_prior(tmp_path: Path) -> None:
+    """``select_controls`` on a build's val split: a row made harmful is dropped, a row fitted
+    on those very heads is kept, every kept control beats the prior on every stream, and a
+    dropped control's term is zero. `train --model correction` selects by default and says
+    what it dropped in OUT/selection.json with --select-on."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+    from toporig_cli.data.dataset import DataDir
+    from toporig_cli.train.correction import fit_correction, select_controls
+
+    data = DataDir(write_synthetic_dataset(tmp_path / "data", identities=4))
+    fitted = fit_correction(data, split="val", shrink=0.0)  # the val heads' own mean error
+    harmful = fitted.deltas.copy()
+    bad = LEARNED.index("jawOpen")
+    harmful[bad] = 50.0 * fitted.deltas[bad] + 0.05
+    chosen, table = select_controls(TemplateCorrection(harmful, fitted.controls, fitted.meta),
+                                    data)
+    assert "jawOpen" in chosen.meta["dropped"] and "jawOpen" not in chosen.controls
+    assert chosen.controls, "a correction fitted on the val heads themselves beats the prior"
+    assert {r["stream"] for r in table} == {"ict", "transfer"}
+    for r in table:
+        better = r["mae_mm"] < r["prior_mae_mm"] and r["q95_mm"] < r["prior_q95_mm"]
+        assert r["kept"] == (r["control"] in chosen.controls)
+        assert better or not r["kept"]
+    assert set(chosen.controls) | set(chosen.meta["dropped"]) == set(LEARNED)
+    faces = bundled_template().faces
+    prior = _prior_on_vertices(faces, np.array([0, 1, 2]), _tilted(), np.zeros((2, 3, 3)))
+    prior.controls = ("jawOpen", chosen.controls[0])
+    term = chosen.term(prior, faces)
+    assert not term[0].any()
+    run = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", "--data", str(data.root), "--out", str(run),
+                                   "--model", "correction", "--select-on", str(data.root)])
+    assert res.exit_code == 0, res.output
+    report = json.loads((run / "selection.json").read_text())
+    kept = load_correction(run / "prior_correction.safetensors").controls
+    assert set(kept) | set(report["dropped"]) == set(LEARNED) and "dropped" in res.output
+    assert all(r["kept"] == (r["control"] in kept) for r in report["controls"])
 
 
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:

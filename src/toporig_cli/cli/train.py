@@ -68,6 +68,11 @@ def train_cli(
         help="--model correction: finish from the error sums of an earlier fit "
              "(RUN/correction_sums.safetensors) with another --shrink, instead of a pass "
              "over --data.", exists=True, dir_okay=False)] = None,
+    select_on: Annotated[Optional[Path], typer.Option(
+        "--select-on", help="--model correction: a build whose val split decides which controls "
+                            "keep their correction (those that beat the prior alone on every "
+                            "stream, in MAE and Q95); OUT/selection.json holds the table.",
+        exists=True, file_okay=False, metavar="DIR")] = None,
 ) -> None:
     """Train TopoRig (AdamW, clip 1, cosine LR to 1e-6; paper App. B).
 
@@ -81,7 +86,9 @@ def train_cli(
     OUT/prior_correction.safetensors (ship it as weights/prior_correction.safetensors; measure
     it first with `toporig eval --correction FILE`). The error sums go beside it
     (OUT/correction_sums.safetensors): `--sums FILE --shrink S` finishes them again with
-    another shrink in seconds, to choose it on validation.
+    another shrink in seconds, to choose it on validation. With --select-on DIR, a control
+    keeps its correction only where it beats the prior alone on DIR's val split on every
+    stream, in MAE and Q95 (OUT/selection.json: the per-control table and what was dropped).
 
     Writes OUT/best.safetensors (+ .json: config, controls, validation MAE/Q95 in mm beside zero
     displacement), OUT/last.safetensors, OUT/log.jsonl and OUT/curves.png. Checkpoints every few
@@ -102,15 +109,15 @@ def train_cli(
 
     data = data or []
     if model == "correction":
-        _train_correction(data, out, jobs, shrink, sums)
+        _train_correction(data, out, jobs, shrink, sums, select_on)
         return
     if model not in ("toporig", "paper"):
         raise InputError(f"--model must be toporig, paper or correction, got {model!r}")
     if len(data) != 1:
         raise InputError(f"--model {model} trains on one --data folder (got {len(data)}); "
                          "only --model correction takes several")
-    if sums is not None or shrink is not None:
-        raise InputError("--sums and --shrink are for --model correction")
+    if sums is not None or shrink is not None or select_on is not None:
+        raise InputError("--sums, --shrink and --select-on are for --model correction")
     cfg = TrainConfig(data=data[0], out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
                       val_meshes=val_meshes,
@@ -132,12 +139,13 @@ def train_cli(
 
 
 def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float | None,
-                      sums: Path | None) -> None:
+                      sums: Path | None, select_on: Path | None) -> None:
     """--model correction: one pass over the training splits (the prior of every sample), its
-    sums kept beside the correction; or, with ``sums``, just the finish."""
+    sums kept beside the correction; or, with ``sums``, just the finish. Then, with
+    ``select_on``, only the controls that beat the prior on its val split keep their rows."""
     from toporig_cli.data.dataset import DataDir
     from toporig_cli.model.correction import FILE, SHRINK, SUMS_FILE, CorrectionFit
-    from toporig_cli.train.correction import accumulate_errors, check_distinct
+    from toporig_cli.train.correction import accumulate_errors, check_distinct, select_controls
 
     if bool(data) == (sums is not None):
         raise InputError("--model correction needs --data (one or more) or --sums, not both")
@@ -159,6 +167,18 @@ def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float | No
                                               task, completed=done, total=total, info=info))
         fit.save(out / SUMS_FILE, meta)
     corr = fit.finish(SHRINK if shrink is None else shrink, meta)
+    if select_on is not None:
+        with progress() as bar:
+            task = bar.add_task("selecting controls", total=None, info="")
+            corr, table = select_controls(corr, DataDir(select_on),
+                                          on_progress=lambda done, total, info: bar.update(
+                                              task, completed=done, total=total, info=info))
+        (out / "selection.json").write_text(json.dumps(
+            {"selected_on": corr.meta["selected_on"], "dropped": corr.meta["dropped"],
+             "controls": table}, indent=1))
+        console.print(f"kept the correction of {len(corr.controls)} controls; dropped "
+                      f"{', '.join(corr.meta['dropped']) or 'none'} (not better than the prior "
+                      f"on {select_on}'s val split on every stream)")
     corr.save(target)
     console.print(f"{target}: {corr.meta['samples']} samples, "
                   f"{corr.meta['identities']} identities, shrink {corr.meta['shrink']:g}")

@@ -63,6 +63,13 @@ class TemplateCorrection:
                 out[k] = inverse.apply_vectors(at)
         return out
 
+    def restricted(self, controls: tuple[str, ...], meta: dict | None = None
+                   ) -> TemplateCorrection:
+        """Only the rows of ``controls`` (the others then add nothing), ``meta`` added."""
+        rows = [self.controls.index(c) for c in controls]
+        return TemplateCorrection(self.deltas[rows], tuple(controls), {**self.meta,
+                                                                      **(meta or {})})
+
     def save(self, path: Path) -> None:
         from safetensors.numpy import save_file
 

@@ -3,6 +3,14 @@
 Every training sample's prior is computed from the landmarks detected on that sample's own
 mesh at build time, with ``rig``'s code path (``prior.expressions.transfer_expressions`` and
 the bundled template), so the correction learns the errors that happen at inference.
+
+``select_controls`` keeps a control's row only where it beats the prior alone on validation
+on every stream, the rule the residual's checkpoints follow. Averaged over both streams, one
+stream's repeated error can be the other's new one: on 65 val identities the blink and eyeWide
+rows help ICT's own topology (blink Q95 -13%) and hurt remeshed heads (MAE +4-6%). Measured
+with the shipped fit (benchmarks/results/correction_selection), dropping those four rows moved
+the 19 test identities by +1% Q95 on ICT topology and -1% MAE remeshed, so the bundled
+correction keeps all 45 rows.
 """
 
 from __future__ import annotations
@@ -16,9 +24,10 @@ import numpy as np
 
 from toporig_cli.controls import LEARNED
 from toporig_cli.data.dataset import DataDir
+from toporig_cli.eval.metrics import MASK_MM, pair_error
 from toporig_cli.eval.protocol import split_records
 from toporig_cli.model.correction import SHRINK, CorrectionFit, TemplateCorrection
-from toporig_cli.prior.expressions import transfer_expressions
+from toporig_cli.prior.expressions import Prior, transfer_expressions
 from toporig_cli.prior.template import bundled_template
 
 CHUNK = 8
@@ -72,6 +81,47 @@ def accumulate_errors(data: DataDir | Sequence[DataDir], split: str = "train",
                  "identities": identities, "template": bundled_template().name}
 
 
+def select_controls(corr: TemplateCorrection, data: DataDir, split: str = "val",
+                    limit: int | None = None,
+                    on_progress: Callable[[int, int, str], None] | None = None
+                    ) -> tuple[TemplateCorrection, list[dict]]:
+    """``corr`` with the rows dropped of the controls whose corrected prior is not below the
+    prior alone in both MAE and Q95 (eval's protocol, > 0.01 mm) on every stream of ``split``
+    (its first ``limit`` identities), and the per-control table behind the choice: rows of
+    {control, stream, prior_mae_mm, prior_q95_mm, mae_mm, q95_mm, pairs, kept}."""
+    tmpl = bundled_template()
+    sums: dict[tuple[str, str], np.ndarray] = {}
+    records = split_records(data, split, limit)
+    for done, record in enumerate(records, 1):
+        sample = data.load(record)
+        prior = _sample_prior(sample)
+        corrected = prior.deltas + corr.term(prior, tmpl.faces)
+        for k in np.flatnonzero(sample.control_mask):
+            ref = sample.deltas[k].astype(np.float64)
+            before = pair_error(prior.deltas[k], ref, sample.mm_scale, MASK_MM)
+            after = pair_error(corrected[k], ref, sample.mm_scale, MASK_MM)
+            if before.count:
+                key = (LEARNED[k], sample.stream)
+                row = np.array([before.mae, before.q95, after.mae, after.q95, 1.0])
+                sums[key] = sums.get(key, 0.0) + row
+        if on_progress is not None:
+            on_progress(done, len(records), record["id"])
+    table = []
+    for (control, stream), total in sorted(sums.items()):
+        mean = total[:4] / total[4]
+        table.append({"control": control, "stream": stream, "prior_mae_mm": mean[0],
+                      "prior_q95_mm": mean[1], "mae_mm": mean[2], "q95_mm": mean[3],
+                      "pairs": int(total[4])})
+    losing = {r["control"] for r in table
+              if not (r["mae_mm"] < r["prior_mae_mm"] and r["q95_mm"] < r["prior_q95_mm"])}
+    for r in table:
+        r["kept"] = r["control"] not in losing
+    keep = [c for c in corr.controls if c not in losing and any(
+        r["control"] == c for r in table)]
+    return corr.restricted(tuple(keep), {"selected_on": f"{data.root}:{split}",
+                                         "dropped": sorted(set(corr.controls) - set(keep))}), table
+
+
 def check_distinct(dirs: Sequence[DataDir]) -> None:
     """Refuse a build given twice, or two builds of one seed (the same identities twice)."""
     from toporig_cli.errors import InputError
@@ -85,13 +135,17 @@ def check_distinct(dirs: Sequence[DataDir]) -> None:
                                  f"(seed {seeds[i]}): give each build once, with its own seed")
 
 
+def _sample_prior(sample) -> Prior:
+    """The prior of a data sample, from the landmarks detected on its own mesh."""
+    return transfer_expressions(np.asarray(sample.vertices, np.float64),
+                                np.asarray(sample.faces, np.int64),
+                                np.asarray(sample.landmarks, np.float64), LEARNED,
+                                bundled_template())
+
+
 def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:
-    tmpl = bundled_template()
     sample = data.load(record)
-    prior = transfer_expressions(np.asarray(sample.vertices, np.float64),
-                                 np.asarray(sample.faces, np.int64),
-                                 np.asarray(sample.landmarks, np.float64), LEARNED, tmpl)
-    fit.add(prior, tmpl.faces, sample.deltas, sample.control_mask)
+    fit.add(_sample_prior(sample), bundled_template().faces, sample.deltas, sample.control_mask)
 
 
 def _fit_chunk(work: list[tuple[Path, dict]]) -> CorrectionFit:
