@@ -7,7 +7,8 @@ training; heads decimated to 1.5k-5k faces; untextured grey and textured heads; 
 15/30/45/60 deg about X, Y and Z in mm, cm and m; unit-scaled heads. Every case has a known
 answer: ICT's landmark embedding carried through the warp and the placement.
 
-Every head is searched as the CLI does it (no --up/--forward), shaded as an asset would be.
+Every head is searched as the CLI does it (no --up/--forward), shaded as an asset would be,
+and its landmarks refined as every command refines them (``prior.refine``).
 Printed per class: detection rate (found, the right way up and facing the right way:
 ``FRAME_DEG``, ``CORRECT_MM``),
 landmark error against the answer (median and p90 over all landmarks of the class, mm at a
@@ -35,6 +36,7 @@ from detection_cases import CLASSES, Case, CaseMaker
 
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks import detect_landmarks_full
+from toporig_cli.prior.refine import refine_points
 
 MM = 240.0 / 22.3
 """mm per ICT cm at a 240 mm head height."""
@@ -56,8 +58,9 @@ def run_case(case: Case) -> dict:
     except LandmarkError as exc:
         return {"name": case.name, "cls": case.cls, "identity": case.identity, "found": False,
                 "seconds": time.perf_counter() - t0, "message": str(exc)}
+    points = refine_points(case.vertices, case.faces, det.landmarks.points)[0]
     sec = time.perf_counter() - t0
-    pts = case.to_ict(det.landmarks.points)
+    pts = case.to_ict(points)
     truth = case.to_ict(case.truth)
     ok = np.isfinite(pts).all(1) & np.isfinite(truth).all(1)
     err = np.linalg.norm(pts[ok] - truth[ok], axis=1) * MM

@@ -164,3 +164,30 @@ def test_no_face_is_one_line_exit_3(tmp_path, shape):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 3
     assert proc.stderr.count("landmark search:") >= 24
+
+
+@pytest.mark.parametrize("cls", ["axis-aligned", "decimated"])
+def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
+    """``prior.refine``: the landmarks read off the template fitted onto the head beat the
+    detector's on a plain and on a decimated head; the lip and eye contours and the irises stay
+    as detected; every moved landmark lies on the head's surface."""
+    from toporig_cli.prior.refine import DETECTED, refine_points
+    from toporig_cli.prior.surface import closest_on_surface
+
+    if cls == "axis-aligned":
+        case, (det, _, err, _) = axis_aligned
+    else:
+        case = maker.make(cls, IDENTITY, np.random.default_rng([IDENTITY, 0]), 0)
+        det, _, err, _ = _detect(case)
+    points, moved, face, bary = refine_points(case.vertices, case.faces, det.landmarks.points)
+    truth = case.to_ict(case.truth)
+    ok = np.isfinite(points).all(1) & np.isfinite(truth).all(1)
+    after = np.linalg.norm(case.to_ict(points)[ok] - truth[ok], axis=1) * MM
+    print(f"{case.name}: median {np.median(err):.2f} -> {np.median(after):.2f} mm")
+    assert np.median(after) < np.median(err) - 0.15
+    np.testing.assert_array_equal(points[DETECTED], det.landmarks.points[DETECTED])
+    assert not moved[DETECTED].any() and moved.sum() >= 350
+    on = closest_on_surface(case.vertices, case.faces, points[moved])[2]
+    assert np.max(on) < 1e-6 * np.ptp(case.vertices)
+    np.testing.assert_allclose(
+        np.einsum("mj,mjc->mc", bary, case.vertices[case.faces[face]]), points[moved])

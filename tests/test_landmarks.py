@@ -258,7 +258,11 @@ def test_cli_end_to_end(tmp_path, small_head):
     assert len(obj["points"]) == 478 and obj["up"] == [0.0, 1.0, 0.0]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     points, _ = load_landmarks_file(out)
-    assert np.median(errors_mm(points, ref)) < 0.5
+    # what every command uses: the detection, refined by the fitted template (prior.refine)
+    from toporig_cli.prior.refine import DETECTED, refine_points
+
+    assert np.median(errors_mm(points, refine_points(v, f, ref)[0])) < 0.5
+    assert np.median(errors_mm(points[DETECTED], ref[DETECTED])) < 0.5
     # refuses to overwrite without --force
     assert CliRunner().invoke(app, args).exit_code != 0
 

@@ -70,7 +70,8 @@ def landmarks_cli(
     from toporig_cli.core.files import atomic_write_bytes, atomic_write_text
     from toporig_cli.core.weld import weld
     from toporig_cli.io import load_asset
-    from toporig_cli.landmarks.pipeline import asset_shading, detect_asset_landmarks, encode_png
+    from toporig_cli.landmarks.pipeline import asset_shading, encode_png
+    from toporig_cli.prior.refine import detect_refined
     from toporig_cli.landmarks.report import (landmarks_json_text, preview_image, search_report,
                                               search_sheet)
 
@@ -82,7 +83,7 @@ def landmarks_cli(
     asset = load_asset(head)
     welded = weld(asset)
     try:
-        detection = detect_asset_landmarks(asset, welded, up=up_v, forward=fwd_v)
+        detection = detect_refined(asset, welded, up=up_v, forward=fwd_v)
     except LandmarkError as exc:
         atomic_write_text(output, search_report(exc))
         written = [output.name]

@@ -105,11 +105,13 @@ class PriorMethod(Method):
     name = "prior"
     needs_landmarks = True
 
-    def __init__(self, template: Any = None, config: Any = None, name: str | None = None) -> None:
+    def __init__(self, template: Any = None, config: Any = None, name: str | None = None,
+                 refine: bool = True) -> None:
         from toporig_cli.prior.expressions import PriorConfig
 
         self.template = template
         self.config = config or PriorConfig()
+        self.refine = refine
         if name:
             self.name = name
 
@@ -118,6 +120,8 @@ class PriorMethod(Method):
 
         self._check(head)
         _ict_indices(controls)
+        if self.refine:
+            head = refined(head)
         return transfer_expressions(head.vertices, head.faces, head.landmarks, tuple(controls),
                                     self.template, self.config).deltas
 
@@ -130,6 +134,7 @@ def rbf_method(ict: Any, config: Any = None) -> PriorMethod:
     from toporig_cli.prior.template import Template
 
     return PriorMethod(Template.from_ict(ict, ict_landmark_anchors(ict)), config or CLASSICAL,
+                       refine=False,
                        name="rbf")
 
 
@@ -194,6 +199,7 @@ class TopoRigMethod(Method):
 
         _ict_indices(controls)
         self._check(head)
+        head = refined(head)
         eyes = _rig_eyes(head)
         verts = np.asarray(head.vertices, np.float64)
         faces = np.asarray(head.faces, np.int64)
@@ -236,6 +242,22 @@ def _as_rigged(deltas: np.ndarray, controls: tuple[str, ...], head: Head, eyes: 
     still = np.concatenate([e.vertices for e in eyes]) if eyes else None
     tie_slivers(out, sliver_groups(mesh.vertices, mesh.faces, still))
     return out
+
+
+def refined(head: Head) -> Head:
+    """``head`` with its detected landmarks refined as ``rig`` refines them (``prior.refine``):
+    toporig's own step, so the classical baselines keep the detector's."""
+    from dataclasses import replace
+
+    from toporig_cli.prior.refine import refine_landmarks, refine_points
+
+    if head.landmarks is None:
+        return head
+    if head.rig_inputs is not None:
+        mesh, lm = head.rig_inputs
+        lm = refine_landmarks(mesh, lm)
+        return replace(head, landmarks=lm.points, rig_inputs=(mesh, lm))
+    return replace(head, landmarks=refine_points(head.vertices, head.faces, head.landmarks)[0])
 
 
 def _rig_eyes(head: Head) -> list:

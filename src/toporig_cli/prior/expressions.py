@@ -151,25 +151,13 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     """
     tmpl = template if template is not None else bundled_template()
     kidx = control_index(tuple(controls))
-    verts = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
-    pts = np.asarray(landmarks, np.float64)
-    tmpl_lm = tmpl.landmarks
-    # 1. align
-    to_t, _ = align_landmarks(pts, tmpl_lm)
-    tv, tlm = to_t.apply(verts), to_t.apply(pts)
-    ok = np.isfinite(tlm).all(1) & np.isfinite(tmpl_lm).all(1)
-    res = np.linalg.norm(np.where(ok[:, None], tlm - tmpl_lm, 0.0), axis=1)
-    ok &= res <= config.outlier_ratio * np.median(res[ok])
-    if ok.sum() < 4:
-        raise LandmarkError(f"only {int(ok.sum())} landmarks agree with the template")
-    # 2. warp
-    warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
-    # 3. correspond
+    fit = fit_to_head(vertices, faces, landmarks, tmpl, config)
+    tv, tlm, warped = fit.head, fit.landmarks, fit.template
     normals = vertex_normals(tv, faces)
-    face, bary, dist, head_group, head_lab, warped = _correspond(warped, tmpl, tv, faces,
-                                                                 normals, tlm, config)
-    # 4. carry
+    face, bary, dist = _correspond(fit, tmpl, faces, normals, config)
+    head_group, head_lab, to_t = fit.head_group, fit.head_lab, fit.to_template
+    tmpl_lm = tmpl.landmarks
     corners = tmpl.faces[face]
     expr = tmpl.deltas[kidx]
     out = np.einsum("vj,kvjc->kvc", bary.astype(np.float32), expr[:, corners])
@@ -192,24 +180,52 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
                  face=face, bary=bary, to_template=to_t)
 
 
-def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.ndarray,
-                normals: np.ndarray, tlm: np.ndarray, config: PriorConfig
-                ) -> tuple[np.ndarray, ...]:
-    """Closest compatible template point of every head vertex: face (V,), bary (V, 3),
-    dist (V,) (template units), the head vertices' part group (V,) and seam label (V,)
-    (``seam_labels``; 0 outside the seam bands), and the template's vertices (N, 3) after
-    ``config.register`` (the warped ones without it).
+@dataclass
+class HeadFit:
+    """The template fitted onto a head (``fit_to_head``), in the template's frame.
 
-    Compatible: the same part (each connected component of the head takes the template part
-    most of its vertices are nearest to, so a separate eyeball never takes lid motion and a lid
-    never takes the eyeball's), and with ``config.sides`` the same lip/lid side."""
+    Attributes:
+        to_template: the similarity taking the head into the template's frame.
+        head: (V, 3) head vertices there; landmarks: (L, 3) head landmarks there.
+        template: (N, 3) template vertices, warped and (with ``config.register``) registered.
+        components: (V,) connected component of each head vertex; head_group: (V,) the
+            template part each takes; head_lab / template_lab: (V,) / (N,) seam labels
+            (``seam_labels``; 0 outside the seam bands).
+    """
+
+    to_template: Similarity
+    head: np.ndarray
+    landmarks: np.ndarray
+    template: np.ndarray
+    components: np.ndarray
+    head_group: np.ndarray
+    head_lab: np.ndarray
+    template_lab: np.ndarray
+
+
+def fit_to_head(vertices: np.ndarray, faces: np.ndarray, landmarks: np.ndarray, tmpl: Template,
+                config: PriorConfig = PriorConfig()) -> HeadFit:
+    """Stages 1-2: align, warp and register the template onto the head (module docstring).
+
+    Each connected component of the head takes the template part most of its vertices are
+    nearest to (so a separate eyeball never takes lid motion and a lid never takes the
+    eyeball's); with ``config.sides`` head and template get lip/lid seam labels. Raises
+    LandmarkError with fewer than 4 usable landmarks."""
+    verts = np.asarray(vertices, np.float64)
+    pts = np.asarray(landmarks, np.float64)
+    tmpl_lm = tmpl.landmarks
+    to_t, _ = align_landmarks(pts, tmpl_lm)
+    tv, tlm = to_t.apply(verts), to_t.apply(pts)
+    ok = np.isfinite(tlm).all(1) & np.isfinite(tmpl_lm).all(1)
+    res = np.linalg.norm(np.where(ok[:, None], tlm - tmpl_lm, 0.0), axis=1)
+    ok &= res <= config.outlier_ratio * np.median(res[ok])
+    if ok.sum() < 4:
+        raise LandmarkError(f"only {int(ok.sum())} landmarks agree with the template")
+    warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
     up = np.array([0.0, 1.0, 0.0])
-    v = len(tv)
-    comps = mesh_components(faces, v)
+    comps = mesh_components(faces, len(tv))
     head_group = component_groups(tv, comps, warped, tmpl.group)
-    tri_group = tmpl.group[tmpl.faces[:, 0]]
-    head_lab = np.zeros(v, np.int64)
-    tri_lab = np.zeros(len(tmpl.faces), np.int64)
+    head_lab = np.zeros(len(tv), np.int64)
     t_lab = np.zeros(len(warped), np.int64)
     if config.sides:
         head_lab = seam_labels(tv, tlm, up, MEDIAPIPE_SEAMS, SEAM_RADIUS, SEAM_DEAD_ZONE)
@@ -217,13 +233,24 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
         t_lab = seam_labels(warped, tmpl.anchors.evaluate(warped), up, MEDIAPIPE_SEAMS,
                             SEAM_RADIUS, SEAM_DEAD_ZONE)
         t_lab[tmpl.group > 0] = 0
-        lab3 = t_lab[tmpl.faces]
-        tri_lab = np.where((lab3 == lab3[:, :1]).all(1), lab3[:, 0], 0)
     if config.register:
         warped = register_template(warped, tmpl.faces, tmpl.group == 0, t_lab, tv, faces,
                                    head_group[faces[:, 0]] == 0, head_lab, config.register)
-    jaw, t_jaw = jaw_sides(warped, tmpl, tv, comps, head_group) if config.jaw_sides else \
-        (np.full(v, -1), np.full(len(warped), -1))
+    return HeadFit(to_t, tv, tlm, warped, comps, head_group, head_lab, t_lab)
+
+
+def _correspond(fit: HeadFit, tmpl: Template, faces: np.ndarray, normals: np.ndarray,
+                config: PriorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest compatible point of every head vertex on the fitted template: face (V,),
+    bary (V, 3), dist (V,) (template units). Compatible: the same part, with ``config.sides``
+    the same lip/lid side, and a tooth or gum on its own jaw."""
+    tv, warped, head_group, head_lab = fit.head, fit.template, fit.head_group, fit.head_lab
+    v = len(tv)
+    tri_group = tmpl.group[tmpl.faces[:, 0]]
+    lab3 = fit.template_lab[tmpl.faces]
+    tri_lab = np.where((lab3 == lab3[:, :1]).all(1), lab3[:, 0], 0)
+    jaw, t_jaw = jaw_sides(warped, tmpl, tv, fit.components, head_group) if config.jaw_sides \
+        else (np.full(v, -1), np.full(len(warped), -1))
     tri_jaw = t_jaw[tmpl.faces[:, 0]]
     face = np.zeros(v, np.int64)
     bary = np.zeros((v, 3))
@@ -238,7 +265,7 @@ def _correspond(warped: np.ndarray, tmpl: Template, tv: np.ndarray, faces: np.nd
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
                                         config.candidates, config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
-    return face, bary, dist, head_group, head_lab, warped
+    return face, bary, dist
 
 
 def jaw_sides(warped: np.ndarray, tmpl: Template, tv: np.ndarray, comps: np.ndarray,

@@ -7,8 +7,9 @@ Stages (each timed into ``RigResult.timings``):
 
 1. ``weld``: the welded world-space view (``core.weld``); everything below runs on it and the
    result scatters back to the input's primitives, so split copies move identically.
-2. ``landmarks``: MediaPipe detection (``landmarks.pipeline``), or a user file re-anchored onto
-   the welded surface by closest point (``landmarks.user_file``).
+2. ``landmarks``: MediaPipe detection (``landmarks.pipeline``), refined by the template fitted
+   onto the surface outside the lip and eye contours (``prior.refine``), or a user file
+   re-anchored onto the welded surface by closest point (``landmarks.user_file``).
 3. ``eyes``: eye components and sphere fits, inserted eyeballs where an eye is fused, missing or
    an empty socket (``rig.eyes.find_eyes``, ``rig.eyeball``), shrunk or set back until no point
    of it shows in front of the skin at neutral (``rig.cavity``), or left out.
@@ -246,7 +247,7 @@ def _landmarks(asset: Asset, mesh: WeldedMesh, given: LandmarkSet | None, opts: 
                info: dict) -> LandmarkSet:
     """The given landmarks, else the user's file re-anchored on the welded surface, else
     detected; ``info`` records which and how many were found."""
-    from toporig_cli.landmarks.pipeline import detect_asset_landmarks
+    from toporig_cli.prior.refine import detect_refined
 
     if given is not None:
         lm = given
@@ -255,7 +256,7 @@ def _landmarks(asset: Asset, mesh: WeldedMesh, given: LandmarkSet | None, opts: 
         lm = landmarks_from_file(Path(opts.landmarks_path), mesh, opts.up, opts.forward)
         info["landmarks"] = f"file {opts.landmarks_path}"
     else:
-        lm = detect_asset_landmarks(asset, mesh, up=opts.up, forward=opts.forward).landmarks
+        lm = detect_refined(asset, mesh, up=opts.up, forward=opts.forward).landmarks
         info["landmarks"] = "detected"
     info["landmarks_found"] = int(lm.valid.sum())
     return lm

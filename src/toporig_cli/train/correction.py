@@ -136,11 +136,14 @@ def check_distinct(dirs: Sequence[DataDir]) -> None:
 
 
 def _sample_prior(sample) -> Prior:
-    """The prior of a data sample, from the landmarks detected on its own mesh."""
-    return transfer_expressions(np.asarray(sample.vertices, np.float64),
-                                np.asarray(sample.faces, np.int64),
-                                np.asarray(sample.landmarks, np.float64), LEARNED,
-                                bundled_template())
+    """The prior of a data sample, from the landmarks detected on its own mesh, refined as
+    ``rig`` refines them (``prior.refine``)."""
+    from toporig_cli.prior.refine import refine_points
+
+    vertices = np.asarray(sample.vertices, np.float64)
+    faces = np.asarray(sample.faces, np.int64)
+    landmarks = refine_points(vertices, faces, sample.landmarks)[0]
+    return transfer_expressions(vertices, faces, landmarks, LEARNED, bundled_template())
 
 
 def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:

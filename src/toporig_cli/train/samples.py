@@ -110,7 +110,9 @@ def _prior_channels(sample: Sample, inputs: MeshInputs, faces: np.ndarray,
     from toporig_cli.model.correction import corrected_deltas
     from toporig_cli.model.inputs import prior_channels
     from toporig_cli.prior.expressions import transfer_expressions
+    from toporig_cli.prior.refine import refine_points
 
-    p = transfer_expressions(sample.vertices.astype(np.float64), faces,
-                             sample.landmarks.astype(np.float64), tuple(control_names))
+    vertices = sample.vertices.astype(np.float64)
+    p = transfer_expressions(vertices, faces, refine_points(vertices, faces, sample.landmarks)[0],
+                             tuple(control_names))
     return prior_channels(inputs, corrected_deltas(p), p.confidence).numpy().astype(np.float16)

@@ -1,0 +1,82 @@
+"""Detected landmarks refined by the template fitted onto the head's surface.
+
+MediaPipe places its landmarks from a render, with human proportions in mind: on a faceted
+low-poly head, a caricature or a plain bust its brows, face oval, nose and cheeks sit off the
+geometry. ``prior.expressions.fit_to_head`` warps the template onto those landmarks and then
+registers its skin onto the head's surface. The template's own landmarks, read off that fitted
+template and dropped onto the head, follow the surface where the detector did not.
+
+The lip and eye contours and the irises stay as detected (``DETECTED``). They set the lip and
+lid seam bands, and MediaPipe finds them better on a plain head than the registration does.
+Registered lip contours were worse (1.43 -> 1.96 mm median on axis-aligned suite heads), and
+the rig tore more targets with them.
+
+Measured (``benchmarks/results/landmark_registration``), median error against the detection
+suite's carried answer, 4 cases per class: axis-aligned 1.81 -> 1.49 mm, decimated 2.66 ->
+1.95, caricature 2.83 -> 2.42, turned low-poly caricatures 3.61 -> 3.01. A second and third
+round gained 0.1-0.3 mm more, for one more registration each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from toporig_cli.landmarks.schema import LandmarkSet
+from toporig_cli.prior.expressions import PriorConfig, fit_to_head
+from toporig_cli.prior.surface import closest_on_surface
+from toporig_cli.prior.template import Template, bundled_template
+
+if TYPE_CHECKING:
+    from toporig_cli.core.asset import Asset
+    from toporig_cli.core.weld import WeldedMesh
+    from toporig_cli.landmarks.pipeline import LandmarkDetection
+
+LIP_CONTOURS = (61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 185, 40, 39, 37, 0, 267,
+                269, 270, 409, 78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308, 191, 80, 81,
+                82, 13, 312, 311, 310, 415)
+"""MediaPipe's outer and inner lip contours."""
+EYE_CONTOURS = (33, 7, 163, 144, 145, 153, 154, 155, 133, 173, 157, 158, 159, 160, 161, 246,
+                263, 249, 390, 373, 374, 380, 381, 382, 362, 398, 384, 385, 386, 387, 388, 466)
+DETECTED = np.array(sorted(set(LIP_CONTOURS) | set(EYE_CONTOURS) | set(range(468, 478))))
+"""Landmarks kept as detected: the lip and eye contours and the irises."""
+
+
+def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                  template: Template | None = None, config: PriorConfig = PriorConfig()
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(L, 3) ``points`` (MediaPipe-478 on the surface, NaN where missing) with every landmark
+    outside ``DETECTED`` moved to the template's own, read off the template fitted onto the
+    head (align, warp, register) and dropped onto its surface by closest point. Returns the
+    points, and the moved ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
+    tmpl = template if template is not None else bundled_template()
+    faces = np.asarray(faces, np.int64)
+    verts = np.asarray(vertices, np.float64)
+    points = np.array(points, np.float64)
+    fit = fit_to_head(verts, faces, points, tmpl, config)
+    fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
+    move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
+    move[DETECTED[DETECTED < len(move)]] = False
+    face, bary, _, _ = closest_on_surface(verts, faces, fitted[move])
+    points[move] = np.einsum("mj,mjc->mc", bary, verts[faces[face]])
+    return points, move, face, bary
+
+
+def refine_landmarks(mesh: WeldedMesh, landmarks: LandmarkSet) -> LandmarkSet:
+    """``refine_points`` of a LandmarkSet on the welded mesh it was lifted onto."""
+    points, move, face, bary = refine_points(mesh.vertices, mesh.faces, landmarks.points)
+    out_face, out_bary = landmarks.face.copy(), landmarks.bary.copy()
+    out_face[move], out_bary[move] = face, bary
+    return replace(landmarks, points=points, face=out_face, bary=out_bary)
+
+
+def detect_refined(asset: Asset, mesh: WeldedMesh, up: np.ndarray | None = None,
+                   forward: np.ndarray | None = None) -> LandmarkDetection:
+    """``landmarks.pipeline.detect_asset_landmarks`` with its landmarks refined: the landmarks
+    every command uses for a head it detects them on."""
+    from toporig_cli.landmarks.pipeline import detect_asset_landmarks
+
+    det = detect_asset_landmarks(asset, mesh, up=up, forward=forward)
+    return replace(det, landmarks=refine_landmarks(mesh, det.landmarks))
