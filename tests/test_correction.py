@@ -239,8 +239,9 @@ def test_a_control_keeps_its_correction_only_where_it_beats_the_prior(tmp_path: 
 
 
 def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
-    """What `rig` and `eval` run by default on a real head: the prior at full resolution, plus
-    the bundled correction at every vertex's matched template point, its slivers tied."""
+    """What `rig` and `eval` run by default on a real head: the prior at full resolution from
+    the refined landmarks (``prior.refine``), plus the bundled correction at every vertex's
+    matched template point, its slivers tied."""
     from toporig_cli.core.weld import weld
     from toporig_cli.eval.baselines import Head, TopoRigMethod
     from toporig_cli.io import load_asset
@@ -253,7 +254,10 @@ def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     lm = detect_asset_landmarks(asset, mesh).landmarks
     head = Head(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
     got = TopoRigMethod().predict(head, CONTROLS)
-    prior = transfer_expressions(mesh.vertices, mesh.faces, lm.points, CONTROLS)
+    from toporig_cli.prior.refine import refine_points
+
+    refined = refine_points(mesh.vertices, mesh.faces, lm.points)[0]
+    prior = transfer_expressions(mesh.vertices, mesh.faces, refined, CONTROLS)
     term = load_correction().term(prior, bundled_template().faces)
     expected = (prior.deltas + term).astype(np.float32)
     tied = sliver_groups(mesh.vertices, mesh.faces)
@@ -262,7 +266,9 @@ def test_toporig_method_is_the_prior_plus_the_bundled_correction() -> None:
     np.testing.assert_allclose(got, expected, atol=1e-6)
     moved = np.linalg.norm(term, axis=2).max(1)
     shape = np.linalg.norm(prior.deltas, axis=2).max(1)
-    assert (moved > 0.02 * shape).all() and (moved < 0.4 * shape).all()  # not a new shape
+    # not a new shape; the blink's row is the largest, ~0.4 of the prior's largest lid motion
+    # (the prior under-moves dense lid rows: benchmarks/results/correction_selection)
+    assert (moved > 0.02 * shape).all() and (moved < 0.5 * shape).all()
 
 
 def test_a_correction_for_another_template_is_refused_in_one_line() -> None:
