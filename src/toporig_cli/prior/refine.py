@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.prior.expressions import PriorConfig, fit_to_head
 from toporig_cli.prior.surface import closest_on_surface
@@ -38,9 +39,8 @@ LIP_CONTOURS = (61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 185, 40, 39, 
                 269, 270, 409, 78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308, 191, 80, 81,
                 82, 13, 312, 311, 310, 415)
 """MediaPipe's outer and inner lip contours."""
-EYE_CONTOURS = (33, 7, 163, 144, 145, 153, 154, 155, 133, 173, 157, 158, 159, 160, 161, 246,
-                263, 249, 390, 373, 374, 380, 381, 382, 362, 398, 384, 385, 386, 387, 388, 466)
-DETECTED = np.array(sorted(set(LIP_CONTOURS) | set(EYE_CONTOURS) | set(range(468, 478))))
+DETECTED = np.array(sorted(set(LIP_CONTOURS) | set(RIGHT_EYE_RING.tolist())
+                           | set(LEFT_EYE_RING.tolist()) | set(range(468, 478))))
 """Landmarks kept as detected: the lip and eye contours and the irises."""
 
 
