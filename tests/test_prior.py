@@ -60,10 +60,31 @@ def test_template_file_roundtrip_and_rejects_garbage(tmp_path) -> None:
     back = Template.load(path)
     np.testing.assert_array_equal(back.faces, t.faces)
     np.testing.assert_allclose(back.deltas, t.deltas, atol=2e-3)
+    np.testing.assert_allclose(back.identity, t.identity, atol=2e-3)
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}garbage")
     with pytest.raises(WeightsError):
         Template.load(bad)
+
+
+def test_identity_fit_recovers_a_known_identity() -> None:
+    """A head made of the template plus known identity weights (its own landmarks, a third of
+    its triangles kept): the fitted template lies far nearer that head than the template does."""
+    from toporig_cli.prior.identity import fit_identity
+
+    t = bundled_template()
+    assert t.identity is not None and t.identity.shape == (100, len(t.vertices), 3)
+    w = np.random.default_rng(5).normal(0.0, 1.0, len(t.identity))
+    head = t.vertices + np.tensordot(w, t.identity, axes=1)
+    skin = t.group == 0
+    faces = t.faces[skin[t.faces].all(1)][::3]
+    mode_lm = np.einsum("mlkc,lk->mlc", t.identity[:, t.anchors.ids], t.anchors.weights)
+    fitted = fit_identity(t.vertices, t.identity, skin, t.landmarks, mode_lm, head, faces,
+                          t.anchors.evaluate(head))
+    before = np.linalg.norm(t.vertices - head, axis=1)[skin].mean()
+    after = np.linalg.norm(fitted - head, axis=1)[skin].mean()
+    print(f"mean skin distance to the head: template {before:.3f} cm, fitted {after:.3f} cm")
+    assert after < 0.4 * before  # measured 0.28 (the ridge keeps a little of the template)
 
 
 def test_prior_is_permutation_equivariant(example) -> None:

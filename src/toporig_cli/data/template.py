@@ -11,6 +11,9 @@ Stages of ``build_template``:
    its 53 expressions are carried exactly (barycentric).
 4. ``landmarks``: MediaPipe's 478 landmarks detected on the new neutral, the way a user's
    head gets them.
+
+ICT's 100 identity modes are carried through the remesh like the expressions, so the prior can
+fit the template's identity to a head (``prior.identity``).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from toporig_cli.data.remesh import RemeshSpec
 from toporig_cli.data.transfer import barycentric_truth, provenance_remesh
 from toporig_cli.data.variants import GROUP_ID
 from toporig_cli.prior.fit import TemplateAnchors
-from toporig_cli.prior.template import GROUPS, Template, ict_region
+from toporig_cli.prior.template import GROUPS, Template
 
 DEFAULT_VERTICES = 30_000
 """Remeshed vertex budget: about ICT's own density around the lids and lips with the adaptive
@@ -37,15 +40,15 @@ def build_template(ict: ICTModel, vertices: int = DEFAULT_VERTICES, coeff_scale:
     from toporig_cli.landmarks import detect_landmarks
 
     base = Template.from_ict(ict, ict_landmark_anchors(ict))
-    region, _ = ict_region(ict)
     rng = np.random.default_rng(seed)
     coeffs = rng.normal(0.0, 1.0, len(ict.identity_modes)) * coeff_scale
-    neutral = base.vertices + np.tensordot(coeffs, ict.identity_modes[:, region], axes=1)
+    neutral = base.vertices + np.tensordot(coeffs, base.identity, axes=1)
     jaw = mouth_open * base.deltas[ICT_NAMES.index("jawOpen")].astype(np.float64)
     groups = np.array([GROUP_ID[g] for g in GROUPS])[base.group]
     nv, nf, face, bary = provenance_remesh(neutral, base.faces, groups, jaw,
                                            RemeshSpec("adaptive", vertices))
     deltas = barycentric_truth(base.deltas, base.faces, face, bary).astype(np.float32)
+    identity = barycentric_truth(base.identity, base.faces, face, bary).astype(np.float32)
     group = base.group[base.faces[face, 0]]
     keep = np.flatnonzero((group[nf] <= GROUPS.index("eyeballs")).all(1))  # skin + eyes
     ls = detect_landmarks(nv, nf[keep], up=np.array([0.0, 1.0, 0.0]),
@@ -56,4 +59,4 @@ def build_template(ict: ICTModel, vertices: int = DEFAULT_VERTICES, coeff_scale:
                                                                0.0))
     return Template(vertices=nv, faces=nf, deltas=deltas, group=group, anchors=anchors,
                     name=f"toporig template (ICT FaceKit identity seed {seed}, "
-                         f"{len(nv)} vertices)")
+                         f"{len(nv)} vertices)", identity=identity)

@@ -4,7 +4,9 @@ resolution, with per-vertex confidence features (the input the TopoRig residual 
 Stages of ``transfer_expressions``:
 
 1. ``align``: a trimmed similarity takes the head's landmarks onto the template's
-   (``prior.align``); landmarks far off after it (bad detections) leave the warp.
+   (``prior.align``); landmarks far off after it (bad detections) leave the warp. With a
+   template that carries identity modes, its identity is fitted to the head's landmarks and
+   surface first (``prior.identity``) and the head aligned again onto the fitted template.
 2. ``warp``: a stiff thin-plate spline takes the template's landmarks onto the head's aligned
    ones, applied to every template vertex, so the template wraps the head's identity; then
    ``register`` pulls the warped template's skin onto the head's surface (``prior.register``).
@@ -30,6 +32,7 @@ from toporig_cli.controls import ICT_NAMES, LEARNED
 from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.errors import LandmarkError
 from toporig_cli.prior.align import Similarity, align_landmarks
+from toporig_cli.prior.identity import IdentityConfig, fit_identity
 from toporig_cli.prior.lids import close_lids
 from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
@@ -72,6 +75,8 @@ class PriorConfig:
         smooth_lids: average inside the lid bands too.
         register: the non-rigid refinement of the warped template onto the head's surface
             (``prior.register``); None skips it.
+        identity: the fit of the template's identity modes to the head before the warp
+            (``prior.identity``); None, or a template without modes, skips it.
         jaw_sides: a head's teeth and gums draw from the template's parts of their own jaw
             (``jaw_sides``).
         close_lids: lengthen each blink until the lid gap closes as the template's does
@@ -89,12 +94,13 @@ class PriorConfig:
     fold_stretch: float = 2.0
     smooth_lids: bool = False
     register: RegisterConfig | None = RegisterConfig()
+    identity: IdentityConfig | None = IdentityConfig()
     jaw_sides: bool = True
     close_lids: bool = True
 
 
-CLASSICAL = PriorConfig(smoothing=1.0, register=None, jaw_sides=False, close_lids=False,
-                        smooth=2, fold_passes=0)
+CLASSICAL = PriorConfig(smoothing=1.0, register=None, identity=None, jaw_sides=False,
+                        close_lids=False, smooth=2, fold_passes=0)
 """The classical landmark-RBF transfer (eval's ``rbf`` baseline): the TPS warp, lip/lid side-
 and normal-aware closest point."""
 
@@ -213,15 +219,23 @@ def fit_to_head(vertices: np.ndarray, faces: np.ndarray, landmarks: np.ndarray, 
     LandmarkError with fewer than 4 usable landmarks."""
     verts = np.asarray(vertices, np.float64)
     pts = np.asarray(landmarks, np.float64)
-    tmpl_lm = tmpl.landmarks
+    tmpl_v, tmpl_lm = tmpl.vertices, tmpl.landmarks
     to_t, _ = align_landmarks(pts, tmpl_lm)
     tv, tlm = to_t.apply(verts), to_t.apply(pts)
+    if config.identity is not None and tmpl.identity is not None:
+        mode_lm = np.einsum("mlkc,lk->mlc", tmpl.identity[:, tmpl.anchors.ids],
+                            tmpl.anchors.weights)
+        tmpl_v = fit_identity(tmpl.vertices, tmpl.identity, tmpl.group == 0, tmpl_lm, mode_lm,
+                              tv, faces, tlm, config.identity)
+        tmpl_lm = tmpl.anchors.evaluate(tmpl_v)
+        to_t, _ = align_landmarks(pts, tmpl_lm)
+        tv, tlm = to_t.apply(verts), to_t.apply(pts)
     ok = np.isfinite(tlm).all(1) & np.isfinite(tmpl_lm).all(1)
     res = np.linalg.norm(np.where(ok[:, None], tlm - tmpl_lm, 0.0), axis=1)
     ok &= res <= config.outlier_ratio * np.median(res[ok])
     if ok.sum() < 4:
         raise LandmarkError(f"only {int(ok.sum())} landmarks agree with the template")
-    warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl.vertices, config.smoothing)
+    warped = tps_warp(tmpl_lm[ok], tlm[ok], tmpl_v, config.smoothing)
     up = np.array([0.0, 1.0, 0.0])
     comps = mesh_components(faces, len(tv))
     head_group = component_groups(tv, comps, warped, tmpl.group)

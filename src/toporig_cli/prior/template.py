@@ -54,6 +54,8 @@ class Template:
         group: (N,) int64 index into ``GROUPS``.
         anchors: the 478 MediaPipe landmarks as vertex combinations (NaN weights: missing).
         name: where it came from.
+        identity: (M, N, 3) float32 ICT's identity modes on these vertices (mode k =
+            identityK - neutral), which ``prior.identity`` fits to a head; None: not carried.
     """
 
     vertices: np.ndarray
@@ -62,6 +64,7 @@ class Template:
     group: np.ndarray
     anchors: TemplateAnchors
     name: str = "template"
+    identity: np.ndarray | None = None
 
     @property
     def landmarks(self) -> np.ndarray:
@@ -85,7 +88,8 @@ class Template:
         weights = np.where((ids >= 0).all(1, keepdims=True), anchors.weights, np.nan)
         return cls(vertices=np.asarray(ict.neutral, np.float64)[keep], faces=tris,
                    deltas=np.asarray(ict.expressions, np.float32)[:, keep], group=group[keep],
-                   anchors=TemplateAnchors(np.maximum(ids, 0), weights), name="ICT FaceKit")
+                   anchors=TemplateAnchors(np.maximum(ids, 0), weights), name="ICT FaceKit",
+                   identity=np.asarray(ict.identity_modes, np.float32)[:, keep])
 
     def save(self, path: Path) -> None:
         """Write a ``.safetensors`` file (deltas as float16) atomically."""
@@ -99,6 +103,8 @@ class Template:
                    "group": self.group.astype(np.int8),
                    "anchor_ids": self.anchors.ids.astype(np.int32),
                    "anchor_weights": self.anchors.weights.astype(np.float32)}
+        if self.identity is not None:
+            tensors["identity"] = self.identity.astype(np.float16)
         tensors = {k: np.ascontiguousarray(v) for k, v in tensors.items()}  # raw buffers
         with atomic_path(Path(path)) as tmp:
             save_file(tensors, str(tmp), metadata={"format": TEMPLATE_FORMAT, "name": self.name})
@@ -121,14 +127,17 @@ class Template:
         ok = (t["deltas"].shape == (NUM_CONTROLS, n, 3) and t["group"].shape == (n,)
               and t["faces"].ndim == 2 and t["faces"].shape[1] == 3
               and 0 <= t["faces"].min() and t["faces"].max() < n
-              and t["anchor_ids"].shape == (478, 3) and t["anchor_ids"].max() < n)
+              and t["anchor_ids"].shape == (478, 3) and t["anchor_ids"].max() < n
+              and ("identity" not in t or (t["identity"].ndim == 3
+                                           and t["identity"].shape[1:] == (n, 3))))
         if not ok:
             raise WeightsError(f"{path}: template arrays have inconsistent shapes")
         return cls(vertices=t["vertices"].astype(np.float64), faces=t["faces"].astype(np.int64),
                    deltas=t["deltas"].astype(np.float32), group=t["group"].astype(np.int64),
                    anchors=TemplateAnchors(t["anchor_ids"].astype(np.int64),
                                            t["anchor_weights"].astype(np.float64)),
-                   name=meta.get("name", Path(path).name))
+                   name=meta.get("name", Path(path).name),
+                   identity=t["identity"].astype(np.float32) if "identity" in t else None)
 
 
 def bundled_template_path() -> Path:
