@@ -13,9 +13,10 @@ Stages of ``fit_identity`` (all in the template's frame):
 2. ``surface``: a few rounds of closest points of the template's skin on the head, added to the
    landmark term (far matches dropped); the weights re-solved each round.
 
-Measured on 10 val identities of a 200-identity build (both streams; the bundled correction
-on top): MAE 0.0918 -> 0.0870 mm on ICT topology, 0.0790 -> 0.0765 remeshed
-(``benchmarks/results/identity_fit``).
+Measured with the bundled correction on top (``benchmarks/results/identity_fit``): on 10 val
+identities of a 200-identity build, MAE 0.0918 -> 0.0871 mm on ICT topology and 0.0790 -> 0.0768
+remeshed; on its 19 test identities 0.0971 -> 0.0970 and 0.0804 -> 0.0776 (better on 11 and 12
+of them).
 
 Dimension letters: M modes, N template vertices, L = 478 landmarks, V head vertices.
 """
