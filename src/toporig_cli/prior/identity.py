@@ -1,5 +1,5 @@
 """The template's identity fitted to a head: ICT's identity modes, carried onto the template,
-fitted to the head's landmarks and surface (the prior's step 2a, before the TPS warp).
+fitted to the head's landmarks and surface (part of the prior's step 1, before the TPS warp).
 
 The TPS warp bends the template onto the landmarks, but between them, on cheeks, forehead and
 chin, it keeps the template's own proportions, and the registration that follows can only pull
