@@ -35,11 +35,22 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(acc, norm, out=np.zeros_like(acc), where=norm > 0)
 
 
+def edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(E, 2) int64 undirected edges of (F, 3) triangles, each once, i < j, in lexicographic
+    order, and (E,) how many triangles use each."""
+    f = np.asarray(faces, np.int64)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    if not len(e):
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    # one int64 key per edge: a 1-D unique, several times faster than np.unique(axis=0)
+    n = int(e.max()) + 1
+    keys, count = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
+    return np.stack([keys // n, keys % n], axis=1), count
+
+
 def unique_edges(faces: np.ndarray) -> np.ndarray:
     """(E, 2) int64 undirected edges of (F, 3) triangles, each once, i < j."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.sort(e, axis=1)
-    return np.unique(e, axis=0).astype(np.int64)
+    return edge_counts(faces)[0]
 
 
 def mean_adjacency(num_vertices: int, edges: np.ndarray) -> sp.csr_matrix:

@@ -43,7 +43,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.core.geometry import edge_counts, vertex_normals
 from toporig_cli.prior.seams import SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams, seam_labels
 
 log = logging.getLogger(__name__)
@@ -86,8 +86,7 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int,
 
 def boundary_edges(faces: np.ndarray) -> np.ndarray:
     """(B, 2) int64 edges used by exactly one triangle of (F, 3)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(e, axis=0, return_counts=True)
+    uniq, count = edge_counts(faces)
     return uniq[count == 1]
 
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toporig_cli.prior.surface import closest_on_surface
+from toporig_cli.prior.surface import TriangleIndex
 
 
 @dataclass(frozen=True)
@@ -72,9 +72,10 @@ def fit_identity(template_v: np.ndarray, modes: np.ndarray, skin: np.ndarray,
     w = np.linalg.solve(lm_a.T @ lm_a + ridge, lm_a.T @ lm_b)
     sample = np.flatnonzero(skin)[::config.stride]
     sample_modes = modes[:, sample].reshape(m, -1).T
+    index = TriangleIndex(head_v, head_f)
     for _ in range(config.rounds):
         x = template_v[sample] + (sample_modes @ w).reshape(-1, 3)
-        face, bary, dist, _ = closest_on_surface(head_v, head_f, x)
+        face, bary, dist, _ = index.closest(x)
         near = np.repeat(dist <= config.reject * np.median(dist), 3)
         target = np.einsum("mj,mjc->mc", bary, head_v[head_f[face]])
         scale = np.sqrt(config.surface * len(lm_b) / max(int(near.sum()), 1))

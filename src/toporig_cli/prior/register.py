@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toporig_cli.core.geometry import unique_edges, vertex_normals
-from toporig_cli.prior.surface import closest_on_surface
+from toporig_cli.prior.surface import TriangleIndex
 
 
 @dataclass(frozen=True)
@@ -65,18 +65,20 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
     rest = lap @ warped
     f_lab3 = head_label[head_f]
     f_lab = np.where((f_lab3 == f_lab3[:, :1]).all(1), f_lab3[:, 0], 0)
+    indexes = {}
+    for lab in np.unique(t_label[movable]).tolist():
+        allowed = head_allowed & ((f_lab == lab) | (f_lab == 0)) if lab else head_allowed
+        if allowed.any():
+            indexes[lab] = TriangleIndex(head_v, head_f, allowed)
     x = warped.copy()
     for alpha in config.stiffness:
         normals = vertex_normals(x, t_faces)
         target = np.zeros_like(x)
         weight = np.zeros(n)
-        for lab in np.unique(t_label[movable]):
+        for lab, index in indexes.items():
             sel = np.flatnonzero(movable & (t_label == lab))
-            allowed = head_allowed & ((f_lab == lab) | (f_lab == 0)) if lab else head_allowed
-            if not allowed.any():
-                continue
-            f, b, d, ok = closest_on_surface(head_v, head_f, x[sel], normals[sel], allowed,
-                                             config.candidates, config.normal_min)
+            f, b, d, ok = index.closest(x[sel], normals[sel], config.candidates,
+                                        config.normal_min)
             target[sel] = np.einsum("mj,mjc->mc", b, head_v[head_f[f]])
             weight[sel] = ok
         dist = np.linalg.norm(target - x, axis=1)

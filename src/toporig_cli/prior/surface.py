@@ -1,5 +1,9 @@
 """Closest points on a triangle surface, vectorized: the correspondence every prior is built on.
 
+``TriangleIndex`` holds a surface's triangles (or a subset) and a k-d tree of their centroids,
+so a caller that queries the same surface several times (the registration's rounds, the
+identity fit's) builds the tree once; ``closest_on_surface`` is the one-shot form.
+
 Dimension letters: M query points, T triangles, C candidate triangles per query.
 """
 
@@ -35,34 +39,80 @@ def closest_point_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray,
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
     eps = 1e-30
-    # interior
+
+    def ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+        return num / np.where(np.abs(den) < eps, eps, den)
+
     denom = va + vb + vc
-    denom = np.where(np.abs(denom) < eps, eps, denom)
-    v = vb / denom
-    w = vc / denom
-    bary = np.stack([1.0 - v - w, v, w], axis=-1)
-
-    def setb(mask: np.ndarray, u: np.ndarray, vv: np.ndarray, ww: np.ndarray) -> None:
-        bary[mask] = np.stack([u, vv, ww], axis=-1)[mask]
-
-    # edge regions (checked before vertex regions so vertices win, as in Ericson's order)
-    m_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-    t = (d4 - d3) / np.where(np.abs((d4 - d3) + (d5 - d6)) < eps, eps, (d4 - d3) + (d5 - d6))
-    setb(m_bc, np.zeros_like(t), 1 - t, t)
-    m_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    t = d2 / np.where(np.abs(d2 - d6) < eps, eps, d2 - d6)
-    setb(m_ac, 1 - t, np.zeros_like(t), t)
-    m_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    t = d1 / np.where(np.abs(d1 - d3) < eps, eps, d1 - d3)
-    setb(m_ab, 1 - t, t, np.zeros_like(t))
+    v_in, w_in = ratio(vb, denom), ratio(vc, denom)
+    t_bc = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
+    t_ac = ratio(d2, d2 - d6)
+    t_ab = ratio(d1, d1 - d3)
+    # Voronoi regions, the first that holds wins: corners, then edges, then the interior
+    regions = [(d1 <= 0) & (d2 <= 0), (d3 >= 0) & (d4 <= d3), (d6 >= 0) & (d5 <= d6),
+               (vc <= 0) & (d1 >= 0) & (d3 <= 0), (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+               (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)]
     one, zero = np.ones_like(d1), np.zeros_like(d1)
-    setb((d6 >= 0) & (d5 <= d6), zero, zero, one)
-    setb((d3 >= 0) & (d4 <= d3), zero, one, zero)
-    setb((d1 <= 0) & (d2 <= 0), one, zero, zero)
-    bary = np.clip(bary, 0.0, 1.0)
+    bv = np.select(regions, [zero, one, zero, t_ab, zero, 1 - t_bc], v_in)
+    bw = np.select(regions, [zero, zero, one, zero, t_ac, t_bc], w_in)
+    bu = np.select(regions, [one, zero, zero, 1 - t_ab, 1 - t_ac, zero], 1.0 - v_in - w_in)
+    bary = np.clip(np.stack([bu, bv, bw], axis=-1), 0.0, 1.0)
     bary /= np.maximum(bary.sum(-1, keepdims=True), eps)
     pts = bary[..., :1] * a + bary[..., 1:2] * b + bary[..., 2:3] * c
     return pts, bary
+
+
+class TriangleIndex:
+    """The triangles ``allowed`` (T,) bool of a surface (all by default), with a k-d tree of
+    their centroids, for repeated closest-point queries on the same surface."""
+
+    def __init__(self, src_v: np.ndarray, src_f: np.ndarray,
+                 allowed: np.ndarray | None = None) -> None:
+        self.vertices = np.asarray(src_v, np.float64)
+        self.faces = np.asarray(src_f, np.int64)
+        self.tri_ids = np.arange(len(self.faces)) if allowed is None else np.nonzero(allowed)[0]
+        self.corners = self.vertices[self.faces[self.tri_ids]]  # (T_allowed, 3, 3)
+        self.tree = cKDTree(self.corners.mean(axis=1)) if len(self.tri_ids) else None
+        self._normals: np.ndarray | None = None
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(T_allowed, 3) unit normals of the indexed triangles."""
+        if self._normals is None:
+            self._normals = unit_face_normals(self.vertices, self.faces[self.tri_ids])
+        return self._normals
+
+    def closest(self, query: np.ndarray, query_normals: np.ndarray | None = None, k: int = 16,
+                normal_min: float = 0.35, normal_penalty: float = np.inf
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``closest_on_surface`` on the indexed triangles."""
+        query = np.asarray(query, np.float64)
+        m = len(query)
+        if m == 0 or self.tree is None:
+            return (np.full(m, -1, np.int64), np.zeros((m, 3)), np.full(m, np.inf),
+                    np.zeros(m, bool))
+        k = min(k, len(self.tri_ids))
+        _, idx = self.tree.query(query, k=k, workers=-1)
+        idx = idx.reshape(m, k)
+        cand = self.tri_ids[idx]  # (M, C)
+        local = self.corners[idx]
+        local -= query[:, None, None, :]
+        # single precision about each query point: 3x faster, ~1e-7 of the local distances
+        local = local.astype(np.float32)
+        pts, bary = closest_point_triangles(np.zeros((m, 1, 3), np.float32), local[:, :, 0],
+                                            local[:, :, 1], local[:, :, 2])
+        dist = np.linalg.norm(pts, axis=-1)  # (M, C)
+        compatible = np.ones(m, bool)
+        if query_normals is not None:
+            ok = np.einsum("mci,mi->mc", self.normals[idx], query_normals) >= normal_min
+            compatible = ok.any(axis=1)
+            dist_eff = np.where(ok | ~compatible[:, None], dist, dist + normal_penalty)
+        else:
+            dist_eff = dist
+        best = np.argmin(dist_eff, axis=1)
+        rows = np.arange(m)
+        return (cand[rows, best], bary[rows, best].astype(np.float64),
+                dist[rows, best].astype(np.float64), compatible)
 
 
 def closest_on_surface(src_v: np.ndarray, src_f: np.ndarray, query: np.ndarray,
@@ -78,31 +128,5 @@ def closest_on_surface(src_v: np.ndarray, src_f: np.ndarray, query: np.ndarray,
     (infinitely by default: skipped unless none agrees).
     Returns face (M,), bary (M, 3), dist (M,), compatible (M,) bool.
     """
-    tri_ids = np.arange(len(src_f)) if allowed is None else np.nonzero(allowed)[0]
-    m = len(query)
-    if m == 0 or len(tri_ids) == 0:
-        return (np.full(m, -1, np.int64), np.zeros((m, 3)), np.full(m, np.inf),
-                np.zeros(m, bool))
-    tris = src_f[tri_ids]
-    cent = src_v[tris].mean(axis=1)
-    k = min(k, len(tri_ids))
-    _, idx = cKDTree(cent).query(query, k=k)
-    idx = idx.reshape(m, k)
-    cand = tri_ids[idx]  # (M, C)
-    # single precision about each query point: 3x faster, ~1e-7 of the local distances
-    local = (src_v[src_f[cand]] - query[:, None, None, :]).astype(np.float32)  # (M, C, 3, 3)
-    pts, bary = closest_point_triangles(np.zeros((m, 1, 3), np.float32), local[:, :, 0],
-                                        local[:, :, 1], local[:, :, 2])
-    dist = np.linalg.norm(pts, axis=-1).astype(np.float64)  # (M, C)
-    bary = bary.astype(np.float64)
-    compatible = np.ones(m, bool)
-    if query_normals is not None:
-        fn = unit_face_normals(src_v, src_f)[cand]  # (M, C, 3)
-        ok = np.einsum("mci,mi->mc", fn, query_normals) >= normal_min
-        compatible = ok.any(axis=1)
-        dist_eff = np.where(ok | ~compatible[:, None], dist, dist + normal_penalty)
-    else:
-        dist_eff = dist
-    best = np.argmin(dist_eff, axis=1)
-    rows = np.arange(m)
-    return cand[rows, best], bary[rows, best], dist[rows, best], compatible
+    return TriangleIndex(src_v, src_f, allowed).closest(query, query_normals, k, normal_min,
+                                                        normal_penalty)

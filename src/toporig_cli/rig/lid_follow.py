@@ -244,7 +244,17 @@ def exposed(moved: np.ndarray, faces: np.ndarray, ids: np.ndarray, dirs: np.ndar
     if not len(ids):
         return np.zeros(0, bool)
     start = moved[ids] + 0.02 * radius * dirs
-    face, _, hit = RayTarget(moved, faces).intersect(start, dirs)
+    # only triangles that reach within one radius of a start can cover it: the ray caster is
+    # built on those (a tenth of a 100k-face head), the answer unchanged
+    centre = start.mean(0)
+    reach = np.linalg.norm(start - centre, axis=1).max() + radius
+    tri = moved[faces]
+    mid = tri.mean(1)
+    size = np.linalg.norm(tri - mid[:, None], axis=2).max(1)
+    near = np.linalg.norm(mid - centre, axis=1) - size <= reach
+    if not near.any():
+        return np.ones(len(ids), bool)
+    face, _, hit = RayTarget(moved, faces[near]).intersect(start, dirs)
     covered = face >= 0
     covered[covered] = np.linalg.norm(hit[covered] - start[covered], axis=1) < radius
     return ~covered

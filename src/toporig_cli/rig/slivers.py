@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from toporig_cli.core.geometry import unique_edges
+
 SLIVER = 0.1
 """An edge shorter than this fraction of the mesh's median edge is a sliver."""
 MAX_SPAN = 0.5
@@ -31,8 +33,7 @@ def sliver_groups(vertices: np.ndarray, faces: np.ndarray, skip: np.ndarray | No
 
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
-    edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), 1),
-                      axis=0)
+    edges = unique_edges(f)
     length = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
     median = float(np.median(length)) if len(length) else 0.0
     short = edges[length < SLIVER * median]
