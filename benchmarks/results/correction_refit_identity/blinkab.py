@@ -20,7 +20,6 @@ for rec in split_records(data, split, limit):
     s = data.load(rec); v = np.asarray(s.vertices, np.float64); f = np.asarray(s.faces, np.int64)
     groups = sliver_groups(v, f)
     lm = refine_points(v, f, s.landmarks)[0]
-    ks = [s.controls.index(c) if hasattr(s, "controls") else None for c in C]
     from toporig_cli.controls import LEARNED
     ks = [LEARNED.index(c) for c in C]
     line = []

@@ -4,7 +4,7 @@ from toporig_cli.data.dataset import DataDir
 from toporig_cli.eval.protocol import split_records
 from toporig_cli.eval.metrics import MASK_MM, pair_error
 from toporig_cli.model.correction import corrected_deltas, load_correction
-from toporig_cli.prior.expressions import PriorConfig, CLASSICAL, transfer_expressions
+from toporig_cli.prior.expressions import CLASSICAL, transfer_expressions
 from toporig_cli.prior.refine import refine_points
 from toporig_cli.controls import LEARNED
 from toporig_cli.rig.slivers import sliver_groups, tie_slivers
