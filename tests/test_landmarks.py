@@ -294,3 +294,18 @@ def test_asset_shading_texture_and_colors():
     rgb = render(welded.vertices, welded.faces, cam, **shading).rgb.astype(int)
     assert rgb[32, 9, 1] > 200 and rgb[32, 9, 0] < 10  # left: green vertex colour
     assert rgb[32, 55, 0] > 200 and rgb[32, 55, 1] < 10  # right: red texture
+
+
+def test_mediapipe_loads_without_its_drawing_helpers():
+    """``import_mediapipe`` leaves MediaPipe's drawing modules (and through them
+    matplotlib.pyplot, 1.6 s) unloaded until read; the detector still works without them."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from toporig_cli.landmarks.detect import import_mediapipe, shared_detector;"
+            "import numpy as np; import_mediapipe(); shared_detector().detect(np.zeros((64, 64, 3), np.uint8));"
+            "print('matplotlib.pyplot' in sys.modules);"
+            "from mediapipe.tasks.python import vision; vision.drawing_utils.DrawingSpec;"
+            "print('matplotlib.pyplot' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"]

@@ -161,3 +161,16 @@ def test_speed_100k_faces():
     print(f"512x512 render of {len(f)} faces: {dt:.3f} s")
     assert res.mask.mean() > 0.1
     assert dt < 2.0  # ~0.1-0.3 s here; loose for a loaded 2-core CI machine
+
+
+def test_ray_targets_of_one_mesh_share_their_bvh():
+    """A second RayTarget of equal contents reuses the first's intersector (the rig casts at
+    its neutral head three times); a moved mesh gets its own, and both still hit right."""
+    a = RayTarget(QUAD_V.copy(), QUAD_F)
+    b = RayTarget(QUAD_V.copy(), QUAD_F.copy())
+    moved = RayTarget(QUAD_V + [0.0, 0.0, 1.0], QUAD_F)
+    assert b._intersector is a._intersector
+    assert moved._intersector is not a._intersector
+    o, d = np.array([[0.2, 0.3, 5.0]]), np.array([[0.0, 0.0, -1.0]])
+    assert np.allclose(a.intersect(o, d)[2], [[0.2, 0.3, 0.0]])
+    assert np.allclose(moved.intersect(o, d)[2], [[0.2, 0.3, 1.0]])

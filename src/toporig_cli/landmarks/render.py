@@ -8,10 +8,14 @@ Cameras (``Camera``, ``frame_mesh``, ``head_frame``) are in ``landmarks.camera``
 
 The renderer is generic (landmark detection, previews, contact sheets, error maps): build a
 ``RayTarget`` once per mesh and render it from many cameras; ``render`` builds one on the fly.
+RayTargets of the same mesh share one BVH (``shared_intersector``).
 """
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +35,33 @@ DEFAULT_BACKGROUND = np.array([0.0, 0.0, 0.0])
 LUMA = np.array([0.299, 0.587, 0.114])
 
 
+SHARED_BVHS = 2
+"""BVHs kept for reuse: the rig casts rays at the neutral head for its landmarks, its eyes and
+its inner mouth (0.18 s per build on a 100k-face head)."""
+_bvhs: OrderedDict[bytes, object] = OrderedDict()
+_bvhs_lock = threading.Lock()
+
+
+def shared_intersector(vertices: np.ndarray, faces: np.ndarray):
+    """trimesh's embree intersector of a mesh, the same object for meshes of equal contents
+    among the last ``SHARED_BVHS`` asked for (the BVH is built on its first ray cast)."""
+    import trimesh
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    digest = hashlib.blake2b(vertices.tobytes(), digest_size=20)
+    digest.update(faces.tobytes())
+    key = digest.digest() + np.array([len(vertices), len(faces)], np.int64).tobytes()
+    with _bvhs_lock:
+        found = _bvhs.pop(key, None)
+        if found is None:
+            mesh = trimesh.Trimesh(vertices, faces, process=False, validate=False)
+            found = RayMeshIntersector(mesh)
+        _bvhs[key] = found
+        while len(_bvhs) > SHARED_BVHS:
+            _bvhs.popitem(last=False)
+    return found
+
+
 class RayTarget:
     """A triangle mesh prepared for ray casting (embree BVH built once, reused per render).
 
@@ -43,9 +74,6 @@ class RayTarget:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, smooth: bool = False):
-        import trimesh
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-
         self.vertices = np.ascontiguousarray(vertices, np.float64)
         self.faces = np.ascontiguousarray(faces, np.int64)
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
@@ -54,8 +82,7 @@ class RayTarget:
             raise InputError(f"faces should have shape (F, 3) with F > 0, got {self.faces.shape}")
         if self.faces.min() < 0 or self.faces.max() >= len(self.vertices):
             raise InputError("face indices out of range")
-        mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
-        self._intersector = RayMeshIntersector(mesh)
+        self._intersector = shared_intersector(self.vertices, self.faces)
         self._vertex_normals: np.ndarray | None = None
         self._concavity: np.ndarray | None = None
         self.subdivision: Subdivision | None = None
