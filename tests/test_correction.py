@@ -10,10 +10,11 @@ import pytest
 from synthetic_data import write_synthetic_dataset
 from toporig_cli.controls import LEARNED
 from toporig_cli.errors import InputError, WeightsError
-from toporig_cli.model.correction import CorrectionFit, TemplateCorrection, load_correction
+from toporig_cli.model.correction import (CorrectionFit, TemplateCorrection, corrected_deltas,
+                                          load_correction)
 from toporig_cli.prior.align import Similarity
 from toporig_cli.prior.expressions import Prior
-from toporig_cli.prior.template import bundled_template, bundled_template_path
+from toporig_cli.prior.template import LASHES, bundled_template, bundled_template_path
 
 CONTROLS = ("jawOpen", "eyeBlink_L")
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "head.glb"
@@ -76,8 +77,11 @@ def test_bundled_correction_fits_the_bundled_template() -> None:
     corr = load_correction()
     assert corr is not None, "no bundled prior correction (toporig train --model correction)"
     assert corr.controls == LEARNED
-    assert corr.deltas.shape == (len(LEARNED), len(bundled_template().vertices), 3)
-    assert corr.meta["template_vertices"] == len(bundled_template().vertices)
+    t = bundled_template()
+    head = int((t.group != LASHES).sum())  # the lash cards, appended after it, carry none
+    assert (t.group[head:] == LASHES).all()
+    assert corr.deltas.shape == (len(LEARNED), head, 3)
+    assert corr.meta["template_vertices"] == head
     assert corr.meta["samples"] >= 100 and np.isfinite(corr.deltas).all()
     # a correction, not a second prior: small beside the template's own motion
     assert np.abs(corr.deltas).max() < 0.2 * np.abs(bundled_template().deltas).max()
@@ -279,3 +283,14 @@ def test_a_correction_for_another_template_is_refused_in_one_line() -> None:
     other = TemplateCorrection(np.zeros((2, 3, 3), np.float32), CONTROLS, {})
     with pytest.raises(WeightsError, match="refit it"):
         corrected_deltas(prior, other)
+
+
+def test_a_correction_of_another_template_is_refused() -> None:
+    """A correction whose vertices are not the bundled template's (short by more than its
+    appended lash cards) is an error, not a silent misfit."""
+    corr = load_correction()
+    short = TemplateCorrection(corr.deltas[:, :-10], corr.controls, corr.meta)
+    prior = _prior_on_vertices(np.array([[0, 1, 2]]), np.array([0, 1, 2]), _tilted(),
+                               np.zeros((len(LEARNED), 3, 3)))
+    with pytest.raises(WeightsError, match="refit it"):
+        corrected_deltas(prior, short)

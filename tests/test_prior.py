@@ -265,3 +265,46 @@ def test_upper_teeth_stay_when_the_jaw_opens(ict_dir) -> None:
     assert upper.sum() > 1000 and lower.sum() > 1000
     assert motion[upper].max() < 0.05
     assert np.median(motion[lower] / ref[lower]) > 0.9
+
+
+@pytest.mark.parametrize("welded", [True, False], ids=["welded", "separate"])
+def test_lash_cards_take_lash_motion(ict_dir, welded) -> None:
+    """A PCA identity in ICT topology with its eyelash cards, welded to the lid margins (as the
+    data build welds them: one component with the skin) or as separate cards: the blink swings
+    them as the template's own lashes swing. Measured MAE over the moving lash vertices (3.0 mm
+    mean motion): 0.29 mm welded, 0.26 separate; the template without its lashes gives 1.73 and
+    1.51 (the cards drew from the skin behind them). The skin stays at 0.054-0.058 either way."""
+    pytest.importorskip("mediapipe")
+    from toporig_cli.data.build import weld_sample
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.data.variants import VariantSpec, make_variant
+    from toporig_cli.landmarks import detect_landmarks
+    from toporig_cli.prior.template import LASHES
+
+    ict = load_ict(ict_dir)
+    var = make_variant(ict, VariantSpec(("skin", "eyelashes"), neck_cut_y=-12.0))
+    coeffs = np.random.default_rng(1).normal(size=len(ict.identity_modes))
+    neutral = ict.neutral + np.tensordot(coeffs, ict.identity_modes, axes=1)
+    k = controls.ICT_NAMES.index("eyeBlink_L")
+    v = neutral[var.vertex_ids].astype(np.float64)
+    d = ict.expressions[[k]][:, var.vertex_ids]
+    lash = ict.part_mask("eyelashes")[var.vertex_ids]
+    f = var.faces
+    if welded:
+        v, f, d, lash = weld_sample(v, f, d, lash)
+    lm = detect_landmarks(v, f, up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    t = bundled_template()
+    n = int((t.group != LASHES).sum())
+    bare = Template(t.vertices[:n], t.faces[(t.faces < n).all(1)], t.deltas[:, :n], t.group[:n],
+                    t.anchors, identity=t.identity[:, :n])
+    ref = d[0].astype(np.float64)
+    moving = np.linalg.norm(ref, axis=1) > 1e-3  # cm
+    mae = {}
+    for name, tmpl in (("lashes", t), ("bare", bare)):
+        p = transfer_expressions(v, f, lm.points, ("eyeBlink_L",), template=tmpl)
+        err = 10.0 * np.abs(p.deltas[0] - ref)
+        mae[name] = (err[lash & moving].mean(), err[~lash & moving].mean())
+    print(f"blink MAE mm (lashes, skin): {mae}")
+    assert (lash & moving).sum() > 500
+    assert mae["lashes"][0] < 0.45 and mae["lashes"][0] < 0.3 * mae["bare"][0]
+    assert mae["lashes"][1] < 0.1

@@ -56,10 +56,13 @@ class TemplateCorrection:
         out = np.zeros(np.shape(prior.deltas), np.float32)
         rows = {c: i for i, c in enumerate(self.controls)}
         corners = np.asarray(template_faces)[prior.face]
+        table = self.deltas
+        if corners.size and corners.max() >= table.shape[1]:  # parts appended after the fit
+            table = np.pad(table, ((0, 0), (0, int(corners.max()) + 1 - table.shape[1]), (0, 0)))
         inverse = prior.to_template.inverse()
         for k, name in enumerate(prior.controls):
             if name in rows:
-                at = np.einsum("vj,vjc->vc", prior.bary, self.deltas[rows[name]][corners])
+                at = np.einsum("vj,vjc->vc", prior.bary, table[rows[name]][corners])
                 out[k] = inverse.apply_vectors(at)
         return out
 
@@ -123,13 +126,14 @@ def corrected_deltas(prior: Prior, correction: TemplateCorrection | None = None)
     prior's own deltas when none is bundled). This is the corrective network's step 0, what its
     residual is added to."""
     from toporig_cli.errors import WeightsError
-    from toporig_cli.prior.template import bundled_template
+    from toporig_cli.prior.template import LASHES, bundled_template
 
     corr = correction if correction is not None else load_correction()
     if corr is None:
         return np.asarray(prior.deltas, np.float32)
     tmpl = bundled_template()
-    if corr.deltas.shape[1] != len(tmpl.vertices):
+    n = corr.deltas.shape[1]
+    if n > len(tmpl.vertices) or (tmpl.group[n:] != LASHES).any():  # lashes add nothing
         raise WeightsError(f"the prior correction has {corr.deltas.shape[1]} template vertices, "
                            f"the template {len(tmpl.vertices)}: refit it with `toporig train "
                            "--model correction`")

@@ -9,11 +9,13 @@ Stages of ``transfer_expressions``:
    surface first (``prior.identity``) and the head aligned again onto the fitted template.
 2. ``warp``: a stiff thin-plate spline takes the template's landmarks onto the head's aligned
    ones, applied to every template vertex, so the template wraps the head's identity; then
-   ``register`` pulls the warped template's skin onto the head's surface (``prior.register``).
+   ``register`` pulls the warped template's skin onto the head's surface (``prior.register``),
+   and the template's lash cards follow the lid margins they are rooted in.
 3. ``correspond``: every head vertex takes its closest point on the warped template among
    triangles of the same part (skin, eyeballs, teeth, gums/tongue; per connected component),
    whose normal agrees and, around the lip and lid seams, of the same side (upper lip never
-   draws from lower lip), ``prior.surface``; a tooth or gum draws from its own jaw.
+   draws from lower lip), ``prior.surface``; a tooth or gum draws from its own jaw; a lash
+   card draws from the template's lashes, welded to the lid or not (``prior.lashes``).
 4. ``carry``: the template's deltas, barycentric at that point, averaged around the faces a
    target folds or tears (``prior.smoothing``), mapped back to the head's frame; a blink is
    lengthened where the head's eyes open wider than the template's (``prior.lids``).
@@ -33,13 +35,15 @@ from toporig_cli.core.geometry import vertex_normals
 from toporig_cli.errors import LandmarkError
 from toporig_cli.prior.align import Similarity, align_landmarks
 from toporig_cli.prior.identity import IdentityConfig, fit_identity
+from toporig_cli.prior.lashes import follow_lids, match_welded_cards
 from toporig_cli.prior.lids import close_lids
 from toporig_cli.prior.register import RegisterConfig, register_template
 from toporig_cli.prior.seams import (MEDIAPIPE_SEAMS, SEAM_DEAD_ZONE, SEAM_RADIUS, near_seams,
                                      seam_labels)
 from toporig_cli.prior.smoothing import smooth_folds, smooth_within
 from toporig_cli.prior.surface import closest_on_surface, unit_face_normals
-from toporig_cli.prior.template import GROUPS, Template, bundled_template, control_index
+from toporig_cli.prior.template import (GROUPS, LASHES, Template, bundled_template,
+                                        control_index, sided)
 from toporig_cli.prior.transfer import component_groups, mesh_components
 
 CONFIDENCE_CHANNELS: tuple[str, ...] = ("distance", "normal_agreement", "side", "seam_band")
@@ -174,7 +178,7 @@ def transfer_expressions(vertices: np.ndarray, faces: np.ndarray, landmarks: np.
     if config.close_lids and config.sides:
         t_lab = seam_labels(tmpl.vertices, tmpl_lm, np.array([0.0, 1.0, 0.0]), MEDIAPIPE_SEAMS,
                             SEAM_RADIUS, SEAM_DEAD_ZONE)
-        t_lab[tmpl.group > 0] = 0
+        t_lab[~sided(tmpl.group)] = 0
         out, _ = close_lids(out, tuple(controls), (tv, head_lab, tlm),
                             (tmpl.vertices, t_lab, tmpl_lm, tmpl.deltas))
     deltas = to_t.inverse().apply_vectors(out).astype(np.float32)
@@ -243,13 +247,14 @@ def fit_to_head(vertices: np.ndarray, faces: np.ndarray, landmarks: np.ndarray, 
     t_lab = np.zeros(len(warped), np.int64)
     if config.sides:
         head_lab = seam_labels(tv, tlm, up, MEDIAPIPE_SEAMS, SEAM_RADIUS, SEAM_DEAD_ZONE)
-        head_lab[head_group > 0] = 0
+        head_lab[~sided(head_group)] = 0
         t_lab = seam_labels(warped, tmpl.anchors.evaluate(warped), up, MEDIAPIPE_SEAMS,
                             SEAM_RADIUS, SEAM_DEAD_ZONE)
-        t_lab[tmpl.group > 0] = 0
+        t_lab[~sided(tmpl.group)] = 0
     if config.register:
-        warped = register_template(warped, tmpl.faces, tmpl.group == 0, t_lab, tv, faces,
-                                   head_group[faces[:, 0]] == 0, head_lab, config.register)
+        moved = register_template(warped, tmpl.faces, tmpl.group == 0, t_lab, tv, faces,
+                                  head_group[faces[:, 0]] == 0, head_lab, config.register)
+        warped = follow_lids(warped, moved, tmpl.group)
     return HeadFit(to_t, tv, tlm, warped, comps, head_group, head_lab, t_lab)
 
 
@@ -277,8 +282,11 @@ def _correspond(fit: HeadFit, tmpl: Template, faces: np.ndarray, normals: np.nda
         if j >= 0 and (allowed & (tri_jaw == j)).any():
             allowed &= tri_jaw == j
         f, b, d, _ = closest_on_surface(warped, tmpl.faces, tv[sel], normals[sel], allowed,
-                                        config.candidates, config.normal_min)
+                                        config.candidates,
+                                        -2.0 if g == LASHES else config.normal_min)
         face[sel], bary[sel], dist[sel] = f, b, d
+    match_welded_cards(tv, faces, head_group == 0, head_lab, warped, tmpl.faces, tmpl.group,
+                       tri_lab, face, bary, dist, config.candidates)
     return face, bary, dist
 
 

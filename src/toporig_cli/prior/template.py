@@ -4,8 +4,9 @@ Two kinds, one type:
 - ``Template.from_ict``: ICT FaceKit itself (face/head region with the mouth and eye sockets,
   eyeballs, teeth, gums, tongue), for the ``rbf`` baseline and for building;
 - the bundled template (``bundled_template``): a head our data pipeline generated from ICT
-  (reshaped identity, remeshed, its 53 expressions carried exactly through the remesh; see
-  ``data.template``). It ships with the package, so ``toporig rig`` needs no ICT download.
+  (reshaped identity, remeshed, its 53 expressions carried exactly through the remesh, and
+  eyelash cards; see ``data.template``). It ships with the package, so ``toporig rig`` needs no
+  ICT download.
 
 Dimension letters: N template vertices, T triangles, K = 53 controls (ICT order), L = 478.
 Units are ICT centimetres, Y up, the face looking +Z.
@@ -26,8 +27,17 @@ from toporig_cli.prior.fit import FIT_REGION, TemplateAnchors
 from toporig_cli.prior.transfer import CARRIED_PARTS, INNER_SKIN, ict_range
 
 TEMPLATE_FORMAT = "toporig-template/1"
-GROUPS: tuple[str, ...] = ("skin", "eyeballs", "teeth", "gums_tongue")
+GROUPS: tuple[str, ...] = ("skin", "eyeballs", "teeth", "gums_tongue", "eyelashes")
 """Part group of every template vertex, by index."""
+LASHES = GROUPS.index("eyelashes")
+"""The bundled template's eyelash cards (``data.template.append_eyelashes``): carried with the
+warp like the eyeballs, never registered, and a source for the head's own lashes."""
+
+
+def sided(group: np.ndarray) -> np.ndarray:
+    """(N,) bool: vertices of ``group`` (N,) ``GROUPS`` indices that keep lip/lid seam labels
+    (skin, and the lashes on either lid)."""
+    return (group == 0) | (group == LASHES)
 
 
 def ict_region(ict: Any) -> tuple[np.ndarray, np.ndarray]:
