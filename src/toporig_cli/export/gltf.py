@@ -74,9 +74,14 @@ def _local_linear_inverse(world: np.ndarray, what: str) -> np.ndarray:
 
 
 def local_deltas(asset: Asset, targets: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """World-space deltas (K, N_p, 3) -> the primitives' local frames: ``d @ inv(L).T``."""
-    return [t @ _local_linear_inverse(p.world, f"primitive {i}").T
-            for i, (t, p) in enumerate(zip(targets, asset.primitives))]
+    """World-space deltas (K, N_p, 3) -> the primitives' local frames: ``d @ inv(L).T``
+    (float64; a primitive whose node has no rotation or scale, the common case, is only
+    copied)."""
+    out = []
+    for i, (t, p) in enumerate(zip(targets, asset.primitives)):
+        inv = _local_linear_inverse(p.world, f"primitive {i}")
+        out.append(np.array(t, np.float64) if np.array_equal(inv, np.eye(3)) else t @ inv.T)
+    return out
 
 
 def normal_deltas(asset: Asset, targets: Sequence[np.ndarray],
