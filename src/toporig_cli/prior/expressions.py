@@ -262,7 +262,8 @@ def _correspond(fit: HeadFit, tmpl: Template, faces: np.ndarray, normals: np.nda
                 config: PriorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest compatible point of every head vertex on the fitted template: face (V,),
     bary (V, 3), dist (V,) (template units). Compatible: the same part, with ``config.sides``
-    the same lip/lid side, and a tooth or gum on its own jaw."""
+    the same lip/lid side, and a tooth or gum on its own jaw. A lash card, a component of its
+    own or welded to a lid (``prior.lashes``), matches the template's cards from either side."""
     tv, warped, head_group, head_lab = fit.head, fit.template, fit.head_group, fit.head_lab
     v = len(tv)
     tri_group = tmpl.group[tmpl.faces[:, 0]]
