@@ -36,7 +36,9 @@ LASH_NEAR = 0.3
 LASH_SHARE = 0.5
 LASH_OFF = 0.1
 LASH_THIN = 0.35
-"""Template centimetres and shares of ``match_welded_cards`` (module docstring)."""
+LASH_REACH = 1.0
+"""Template centimetres and shares of ``match_welded_cards`` (module docstring); a head vertex
+farther than ``LASH_REACH`` from every template card vertex is never part of a card."""
 
 
 def follow_lids(before: np.ndarray, after: np.ndarray, group: np.ndarray,
@@ -101,13 +103,16 @@ def _nearest_lash(head_v: np.ndarray, skin: np.ndarray, head_lab: np.ndarray,
                   template_v: np.ndarray, template_f: np.ndarray, lash_tri: np.ndarray,
                   tri_lab: np.ndarray, candidates: int
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each skin vertex's nearest template lash point of a compatible lid side: face (V,), bary
-    (V, 3), distance (V,) (inf off the skin)."""
+    """Each skin vertex's nearest template lash point of a compatible lid side, within
+    ``LASH_REACH`` of a card vertex: face (V,), bary (V, 3), distance (V,) (inf elsewhere)."""
     face = np.zeros(len(head_v), np.int64)
     bary = np.zeros((len(head_v), 3))
     dist = np.full(len(head_v), np.inf)
-    for lab in np.unique(head_lab[skin]).tolist():
-        sel = np.flatnonzero(skin & (head_lab == lab))
+    cards = np.unique(template_f[lash_tri])
+    near, _ = cKDTree(template_v[cards]).query(head_v, distance_upper_bound=LASH_REACH)
+    near = skin & np.isfinite(near)
+    for lab in np.unique(head_lab[near]).tolist():
+        sel = np.flatnonzero(near & (head_lab == lab))
         allowed = lash_tri & ((tri_lab == lab) | (tri_lab == 0)) if lab else lash_tri
         if allowed.any():
             face[sel], bary[sel], dist[sel], _ = closest_on_surface(
