@@ -46,6 +46,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -181,6 +182,7 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
     from toporig_cli.rig import mouth as mo
     from toporig_cli.rig.assemble import HeadParts, assemble_targets
     from toporig_cli.rig.blinks import hold_eyes
+    from toporig_cli.rig.lid_follow import still_ids_of
     from toporig_cli.rig.slivers import sliver_groups, tie_slivers
 
     opts = options or RigOptions()
@@ -210,22 +212,27 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
         learned, gaze_skin = _paper(net, meta, mesh, lm, controls, opts, timer), {}
 
     with timer("post"):
-        held = hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids,
-                         (lm.up, lm.forward))
+        parts = HeadParts(eyes, eye_ids, oral, oral_ids, [])
+        mouth_in = learned.copy()  # the mouth's own copy: the eyes' hold rewrites the blinks
+        if eyes:
+            mouth_in[:, still_ids_of(eyes, None)] = 0.0  # as the hold leaves every row
+        with ThreadPoolExecutor(max_workers=2) as pool:  # both mostly cast rays: 2 cores
+            mouth = pool.submit(_jaw_and_mouth, asset, parts, mesh, lm, mouth_in, controls,
+                                oral_weight, opts, info)
+            held = hold_eyes(learned, controls, eyes, mesh.vertices, mesh.faces, oral_ids,
+                             (lm.up, lm.forward))
+            jaw, parts.mouth_parts = mouth.result()
+        del mouth_in
         recess = held.recess
         for e_i, shift in recess.values():
             info["eyes"][e_i]["blink_recess"] = float(np.linalg.norm(shift) / eyes[e_i].radius)
         for name, share in held.rebuilt.items():
             e_i = next(i for i, e in enumerate(eyes) if e.suffix == name[-2:])
             info["eyes"][e_i]["blink_rebuilt_open"] = round(share, 3)
-        jaw = _jaw_motion(asset, mesh, lm, learned, controls, oral_ids)
         if len(oral_ids):
             learned[:, oral_ids] = mo.rigid_deltas(mesh.vertices[oral_ids], jaw.rotations,
                                                    jaw.translations, oral_weight
                                                    ).astype(np.float32)
-        parts = HeadParts(eyes, eye_ids, oral, oral_ids, [])
-        parts.mouth_parts = _inner_mouth(asset, parts, mesh, lm, learned, controls, jaw, opts,
-                                         info)
         targets = assemble_targets(names, sources, learned, controls, jaw, recess, parts, mesh,
                                    lm, gaze_skin, opts.gaze_max_deg, info)
         tie_slivers(targets.deltas, sliver_groups(
@@ -326,6 +333,22 @@ def _jaw_motion(asset: Asset, mesh: WeldedMesh, lm: LandmarkSet, learned: np.nda
         if controls:
             log.warning("%s: jaw coupling off: %s", asset.path, exc)
         return JawMotion(np.tile(np.eye(3), (len(controls), 1, 1)), np.zeros((len(controls), 3)))
+
+
+def _jaw_and_mouth(asset: Asset, parts: HeadParts, mesh: WeldedMesh, lm: LandmarkSet,
+                   learned: np.ndarray, controls: list[str], oral_weight: np.ndarray,
+                   opts: RigOptions, info: dict) -> tuple[JawMotion, list[ExtraPrimitive]]:
+    """The jaw's rigid motion (``_jaw_motion``) and the inner mouth posed by it
+    (``_inner_mouth``), from ``learned`` with the input's oral parts moved rigidly (in place).
+    Runs beside the eyes' hold, which touches only the lids and eyes these do not read."""
+    from toporig_cli.rig import mouth as mo
+
+    jaw = _jaw_motion(asset, mesh, lm, learned, controls, parts.oral_ids)
+    if len(parts.oral_ids):
+        learned[:, parts.oral_ids] = mo.rigid_deltas(mesh.vertices[parts.oral_ids],
+                                                     jaw.rotations, jaw.translations,
+                                                     oral_weight).astype(np.float32)
+    return jaw, _inner_mouth(asset, parts, mesh, lm, learned, controls, jaw, opts, info)
 
 
 def _inner_mouth(asset: Asset, parts: HeadParts, mesh: WeldedMesh, lm: LandmarkSet,
