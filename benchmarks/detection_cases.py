@@ -25,10 +25,11 @@ HEAD_PARTS = ("skin", "mouth_socket", "gums_tongue", "teeth", "eye_sockets", "ey
 ANGLES = (15.0, 30.0, 45.0, 60.0)
 CLASSES = ("axis-aligned", "eyeless", "bust", "eyeless bust", "hair cap", "hat", "mask",
            "caricature", "cartoon", "decimated", "grey", "textured", "rotated", "units",
-           "low-poly caricature turned")
+           "low-poly caricature turned", "lashes")
 """Case classes; "cartoon" (no human proportions) is the one allowed to fail. "eyeless bust"
 (eyeless, shoulders, grey) and "low-poly caricature turned" (caricature, 1.5k-5k faces, turned
-30-60 deg about up) are the two failures reported in issue 13."""
+30-60 deg about up) are the two failures reported in issue 13. "lashes" keeps ICT's eyelash
+cards in front of the lids (separate cards, as most game and scan heads have them)."""
 SKIN = np.array([0.86, 0.68, 0.58])
 TILES = 7
 
@@ -322,7 +323,8 @@ class CaseMaker:
             keep = (cz > rng.uniform(0.5, 2.5)) & (cy > -11.0)
             v, f, _ = self.head(neutral, keep_poly=keep)
         else:
-            v, f, _ = self.head(neutral)
+            v, f, _ = self.head(neutral, HEAD_PARTS + ("eyelashes",) if cls == "lashes"
+                                else HEAD_PARTS)
             if cls == "bust":
                 extra.append(_shoulders(float(v[:, 1].min())))
             elif cls == "hat":

@@ -93,3 +93,18 @@ def test_template_lashes_follow_the_registered_lid() -> None:
     out = follow_lids(before, after, group)
     np.testing.assert_allclose(out[len(skin_v):], cv + [0.0, 0.1, 0.0])
     np.testing.assert_array_equal(out[:len(skin_v)], after[:len(skin_v)])
+
+
+def test_a_contour_on_a_lash_card_is_found() -> None:
+    """``prior.refine.on_lash_cards``: a landmark lifted onto a lash card is flagged (the
+    refinement drops it onto the lid), one on the skin or missing is not."""
+    from toporig_cli.prior.refine import on_lash_cards
+
+    skin_v, skin_f = grid(5, 5, -1.0, 1.0, -1.0, 1.0)
+    cv, cf = card(5, -0.5, 0.5, np.linspace(0.1, 0.5, 3))
+    v = np.r_[skin_v, cv]
+    f = np.r_[skin_f, cf + len(skin_v)]
+    group = np.r_[np.zeros(len(skin_v), np.int64), np.full(len(cv), LASHES)]
+    points = np.array([[0.0, 0.0, 0.3], [0.3, 0.4, 0.0], [np.nan, np.nan, np.nan]])
+    assert on_lash_cards(v, f, points, group).tolist() == [True, False, False]
+    assert not on_lash_cards(v, f, points, np.zeros(len(v), np.int64)).any()

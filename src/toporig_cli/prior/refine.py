@@ -28,7 +28,7 @@ from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.prior.expressions import PriorConfig, fit_to_head
 from toporig_cli.prior.surface import closest_on_surface
-from toporig_cli.prior.template import Template, bundled_template
+from toporig_cli.prior.template import LASHES, Template, bundled_template
 
 if TYPE_CHECKING:
     from toporig_cli.core.asset import Asset
@@ -49,8 +49,9 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(L, 3) ``points`` (MediaPipe-478 on the surface, NaN where missing) with every landmark
     outside ``DETECTED`` moved to the template's own, read off the template fitted onto the
-    head (align, warp, register) and dropped onto its surface by closest point. Returns the
-    points, and the moved ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
+    head (align, warp, register) and dropped onto its surface by closest point; a contour on a
+    lash card (``on_lash_cards``) goes to the nearest skin. Returns the points, and the moved
+    ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
     tmpl = template if template is not None else bundled_template()
     faces = np.asarray(faces, np.int64)
     verts = np.asarray(vertices, np.float64)
@@ -59,9 +60,30 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
     move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
     move[DETECTED[DETECTED < len(move)]] = False
-    face, bary, _, _ = closest_on_surface(verts, faces, fitted[move])
-    points[move] = np.einsum("mj,mjc->mc", bary, verts[faces[face]])
-    return points, move, face, bary
+    face, bary = np.zeros(len(points), np.int64), np.zeros((len(points), 3))
+    face[move], bary[move], _, _ = closest_on_surface(verts, faces, fitted[move])
+    lashed = on_lash_cards(verts, faces, points, fit.head_group) & ~move
+    if lashed.any():
+        face[lashed], bary[lashed], _, _ = closest_on_surface(
+            verts, faces, points[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
+    move |= lashed
+    points[move] = np.einsum("mj,mjc->mc", bary[move], verts[faces[face[move]]])
+    return points, move, face[move], bary[move]
+
+
+def on_lash_cards(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                  head_group: np.ndarray) -> np.ndarray:
+    """(L,) bool: found ``points`` whose surface is a lash card (``head_group``, per vertex, is
+    the template part each head vertex takes): a contour ray stopped by the lashes in front of
+    the lid, so the lid contour is dropped onto the nearest skin instead."""
+    found = np.isfinite(points).all(1)
+    out = np.zeros(len(points), bool)
+    skin = head_group[faces[:, 0]] == 0
+    if not found.any() or not skin.any() or not (head_group == LASHES).any():
+        return out
+    on, _, _, _ = closest_on_surface(vertices, faces, points[found])
+    out[found] = head_group[faces[on, 0]] == LASHES
+    return out
 
 
 def refine_landmarks(mesh: WeldedMesh, landmarks: LandmarkSet) -> LandmarkSet:
