@@ -30,6 +30,26 @@ CLASSES = ("axis-aligned", "eyeless", "bust", "eyeless bust", "hair cap", "hat",
 (eyeless, shoulders, grey) and "low-poly caricature turned" (caricature, 1.5k-5k faces, turned
 30-60 deg about up) are the two failures reported in issue 13. "lashes" keeps ICT's eyelash
 cards in front of the lids (separate cards, as most game and scan heads have them)."""
+LIPS = [61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 185, 40, 39, 37, 0, 267, 269, 270, 409,
+        78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308, 191, 80, 81, 82, 13, 312, 311, 310,
+        415]
+BROWS = [276, 283, 282, 295, 285, 300, 293, 334, 296, 336, 46, 53, 52, 65, 55, 70, 63, 105, 66,
+         107]
+OVAL = [10, 338, 297, 332, 284, 251, 389, 356, 454, 323, 361, 288, 397, 365, 379, 378, 400, 377,
+        152, 148, 176, 149, 150, 136, 172, 58, 132, 93, 234, 127, 162, 21, 54, 103, 67, 109]
+
+
+def landmark_regions() -> dict[str, list[int]]:
+    """MediaPipe-478 ids by face region (iris points left out), for per-region errors."""
+    from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
+
+    out = {"lips": LIPS, "brows": BROWS, "oval": OVAL,
+           "eyes": list(RIGHT_EYE_RING) + list(LEFT_EYE_RING)}
+    out["rest"] = sorted(set(range(468)) - set(sum(out.values(), [])))
+    out["all"] = list(range(468))
+    return out
+
+
 SKIN = np.array([0.86, 0.68, 0.58])
 TILES = 7
 

@@ -6,14 +6,8 @@ from detection_cases import CLASSES, CaseMaker, caricature_warp, sample_neutral
 from detection_suite import MM
 from toporig_cli.data.anchors import ict_landmark_anchors
 from toporig_cli.data.ict import load_ict
-from toporig_cli.landmarks.detect import RIGHT_EYE_RING, LEFT_EYE_RING
 import variants
-R = {"lips": [61,146,91,181,84,17,314,405,321,375,291,185,40,39,37,0,267,269,270,409,78,95,88,178,87,14,317,402,318,324,308,191,80,81,82,13,312,311,310,415],
- "brows": [276,283,282,295,285,300,293,334,296,336,46,53,52,65,55,70,63,105,66,107],
- "oval": [10,338,297,332,284,251,389,356,454,323,361,288,397,365,379,378,400,377,152,148,176,149,150,136,172,58,132,93,234,127,162,21,54,103,67,109],
- "eyes": list(RIGHT_EYE_RING) + list(LEFT_EYE_RING)}
-R["rest"] = sorted(set(range(468)) - set(sum(R.values(), [])))
-R["all"] = list(range(468))
+from ab_regions import R
 model = load_ict(None)
 maker = CaseMaker(model, ict_landmark_anchors(model))
 names = sys.argv[2].split(",")

@@ -56,9 +56,8 @@ def eyes1(case, pts): return eyescale_pts(case, pts)
 def eyesref(case, pts): return ref1(case, eyescale_pts(case, pts))
 from ab_regions import R as _R
 from toporig_cli.prior.refine import DETECTED
-def _refine_drop(case, pts, drop):
-    q = pts.copy(); q[drop] = np.nan
-    fit = fit_to_head(case.vertices, case.faces, q, TM)
+def _read_anchors(case, pts, fit):
+    """pts with the non-contour landmarks read off the fitted template (as prior.refine)."""
     fitted = fit.to_template.inverse().apply(TM.anchors.evaluate(fit.template))
     move = np.isfinite(fitted).all(1) & np.isfinite(pts).all(1)
     move[DETECTED[DETECTED < len(move)]] = False
@@ -66,6 +65,9 @@ def _refine_drop(case, pts, drop):
     f, b, _, _ = closest_on_surface(case.vertices, case.faces, fitted[move])
     out[move] = np.einsum("mj,mjc->mc", b, case.vertices[case.faces[f]])
     return out
+def _refine_drop(case, pts, drop):
+    q = pts.copy(); q[drop] = np.nan
+    return _read_anchors(case, pts, fit_to_head(case.vertices, case.faces, q, TM))
 def nobrow(case, pts): return _refine_drop(case, pts, _R["brows"])
 def nobrow2(case, pts): return _refine_drop(case, nobrow(case, pts), _R["brows"])
 from dataclasses import replace as _replace
@@ -98,11 +100,4 @@ def eyeball(case, pts):
     q = pts.copy()
     if DROPB: q[_R["brows"]] = np.nan
     q = np.r_[q, fit0.to_template.inverse().apply(tpts)]
-    fit = fit_to_head(case.vertices, case.faces, q, tm2)
-    fitted = fit.to_template.inverse().apply(TM.anchors.evaluate(fit.template))
-    move = np.isfinite(fitted).all(1) & np.isfinite(pts).all(1)
-    move[DETECTED[DETECTED < len(move)]] = False
-    out = pts.copy()
-    f, b, _, _ = closest_on_surface(case.vertices, case.faces, fitted[move])
-    out[move] = np.einsum("mj,mjc->mc", b, case.vertices[case.faces[f]])
-    return out
+    return _read_anchors(case, pts, fit_to_head(case.vertices, case.faces, q, tm2))

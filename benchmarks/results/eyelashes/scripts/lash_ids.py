@@ -1,6 +1,5 @@
 """Per ICT-stream sample of a build (seed 1 by default): the ICT id of each welded vertex, regenerated as ``toporig data build`` makes the sample."""
-import sys, json, numpy as np
-from toporig_cli.data.ict import load_ict
+import numpy as np
 from toporig_cli.data import identities as idn, variants as var
 from toporig_cli.data.build import WELD_TOLERANCE
 from toporig_cli.core.weld import merge_coincident
