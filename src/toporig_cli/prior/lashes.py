@@ -82,15 +82,14 @@ def match_welded_cards(head_v: np.ndarray, head_f: np.ndarray, skin: np.ndarray,
     if not seeds.any():
         return cards
     off = skin & (dist > LASH_OFF) & (lash_d < dist)
-    e = np.concatenate([head_f[:, [0, 1]], head_f[:, [1, 2]], head_f[:, [2, 0]]])
-    e = e[off[e].all(1)]
+    edges = np.concatenate([head_f[:, [0, 1]], head_f[:, [1, 2]], head_f[:, [2, 0]]])
+    e = edges[off[edges].all(1)]
     n = len(head_v)
     graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
     _, piece = connected_components(graph, directed=False)
     rim = np.zeros(n, bool)
     rim[boundary_edges(head_f).ravel()] = True
-    every = np.concatenate([head_f[:, [0, 1]], head_f[:, [1, 2]], head_f[:, [2, 0]]])
-    rim[every[rim[every[:, 0]], 1]] = True  # and their neighbours
+    rim[edges[rim[edges[:, 0]], 1]] = True  # and their neighbours
     count = np.bincount(piece[off], minlength=n)
     thin = np.bincount(piece[off], weights=rim[off], minlength=n) >= LASH_THIN * count
     held = np.bincount(piece[seeds & off], minlength=n) > 0
