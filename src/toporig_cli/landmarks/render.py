@@ -143,6 +143,13 @@ class RayTarget:
         points[hit] = ph
         return face, bary, points
 
+    def occluded(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """(N,) bool: rays (N, 3) + (N, 3) unit directions that hit the mesh anywhere (embree's
+        occlusion query: it stops at any hit and reports nothing else)."""
+        res = self._intersector._scene.run(np.asarray(origins, np.float32),
+                                           np.asarray(directions, np.float32), query="OCCLUDED")
+        return np.asarray(res) >= 0
+
     def intersect_hits(self, origins: np.ndarray, directions: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Like ``intersect`` but only for the rays that hit: (ray indices (N_hit,), faces

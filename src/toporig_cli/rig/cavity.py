@@ -15,7 +15,7 @@ Dimension letters: N points, D view directions, M points of one opening loop, V/
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -43,6 +43,11 @@ LOOP_MIN_FOUND = 0.6
 
 LEAK_OFFSET = 1e-4
 """Offset of the neighbour rays, in skin bounding-box diagonals (0.03 mm on a 30 cm head)."""
+
+FRONT_SLACK = 0.05
+"""Room left around the points asked about, in skin extents along forward, when the skin is cut
+down to the triangles their view rays can reach (``Skin.front``): the mouth fit's other
+set-backs and narrowings then reuse the same cut."""
 
 
 def view_directions(forward: np.ndarray, up: np.ndarray, cone_deg: Sequence[float] = VIEW_CONE_DEG,
@@ -102,6 +107,10 @@ class Skin:
     directions: np.ndarray
     openings: list[np.ndarray]
     membranes: RayTarget | None = None
+    fronts: list[tuple[tuple[np.ndarray, np.ndarray], RayTarget | None]] = field(
+        default_factory=list)
+    """The cuts made by ``front``, ((lo, hi) box in (forward, side, side) coordinates, target),
+    shared with ``with_openings``' skins."""
 
     @classmethod
     def of(cls, vertices: np.ndarray, faces: np.ndarray, up: np.ndarray, forward: np.ndarray,
@@ -112,7 +121,7 @@ class Skin:
     def with_openings(self, openings: Sequence[np.ndarray]) -> Skin:
         """The same skin (its ray caster shared) with other openings."""
         loops = [np.asarray(o, float) for o in openings if len(o) >= 3]
-        return Skin(self.target, self.directions, loops, membrane(loops))
+        return Skin(self.target, self.directions, loops, membrane(loops), self.fronts)
 
     def exposed(self, points: np.ndarray, first: bool = False) -> np.ndarray:
         """(N,) bool: points that some viewer sees in front of the skin, outside the openings.
@@ -125,23 +134,21 @@ class Skin:
         out = np.zeros(len(pts), bool)
         if len(pts) == 0:
             return out
+        skin = self.front(pts, self.leak)
         for d in self.directions:
             if first and out.any():
                 break
             a, b = _plane_axes(d)
-            free = self._escapes(pts, d)
+            free = _escapes(skin, pts, d)
             for shift in (a, b):
                 idx = np.flatnonzero(free)
-                free[idx] = self._escapes(pts[idx] + self.leak * shift, d)
+                free[idx] = _escapes(skin, pts[idx] + self.leak * shift, d)
             idx = np.flatnonzero(free & ~out)
             if len(idx) == 0:
                 continue
-            through = np.zeros(len(idx), bool)
             if self.membranes is not None:
-                hit, *_ = self.membranes.intersect_hits(pts[idx],
-                                                        np.broadcast_to(d, (len(idx), 3)))
-                through[hit] = True
-            out[idx[~through]] = True
+                idx = idx[_escapes(self.membranes, pts[idx], d)]
+            out[idx] = True
         return out
 
     @cached_property
@@ -149,11 +156,41 @@ class Skin:
         """The neighbour rays' offset: ``LEAK_OFFSET`` of the skin's bounding-box diagonal."""
         return LEAK_OFFSET * float(np.linalg.norm(np.ptp(self.target.vertices, axis=0)))
 
-    def _escapes(self, pts: np.ndarray, d: np.ndarray) -> np.ndarray:
-        hit, *_ = self.target.intersect_hits(pts, np.broadcast_to(d, pts.shape))
-        free = np.ones(len(pts), bool)
-        free[hit] = False
-        return free
+    def front(self, points: np.ndarray, margin: float = 0.0) -> RayTarget | None:
+        """The skin's triangles that a ray from ``points`` (N, 3), or from within ``margin`` of
+        them, along a view direction may hit, None when there are none. Such a ray only goes
+        forward (``directions[0]``), and sideways at most tan(cone) per unit forward: a
+        triangle entirely behind the points, or too far beside them for how far in front it
+        is, cannot stop it. On a 100k-face head, the rays from an inner mouth reach 14% of
+        it. Cuts are kept in ``fronts``, each made around its points with ``FRONT_SLACK`` to
+        spare."""
+        f = self.directions[0]
+        cos = float((self.directions @ f).min())
+        if cos <= 0.0:
+            return self.target
+        frame = np.stack([f, *_plane_axes(f)], 1)
+        q = np.asarray(points, float) @ frame
+        lo, hi = q.min(0) - margin, q.max(0) + margin
+        for (c_lo, c_hi), target in self.fronts:
+            if (c_lo <= lo).all() and (hi[1:] <= c_hi[1:]).all():
+                return target
+        tri = (self.target.vertices @ frame)[self.target.faces]
+        spare = FRONT_SLACK * float(np.ptp(tri[..., 0]))
+        lo, hi = lo - spare, hi + spare
+        reach = np.sqrt(1.0 - cos * cos) / cos * (tri[..., 0].max(1) - lo[0])
+        keep = reach >= 0.0
+        for k in (1, 2):
+            keep &= (tri[..., k].min(1) <= hi[k] + reach) & (tri[..., k].max(1) >= lo[k] - reach)
+        target = RayTarget(self.target.vertices, self.target.faces[keep]) if keep.any() else None
+        self.fronts.append(((lo, hi), target))
+        return target
+
+
+def _escapes(target: RayTarget | None, pts: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N,) bool: rays from ``pts`` (N, 3) along ``d`` (3,) that miss ``target``."""
+    if target is None or len(pts) == 0:
+        return np.ones(len(pts), bool)
+    return ~target.occluded(pts, np.broadcast_to(d, pts.shape))
 
 
 def _plane_axes(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
