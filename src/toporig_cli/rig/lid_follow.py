@@ -101,9 +101,10 @@ def ray_cast_surface(points: np.ndarray, tris: np.ndarray, center: np.ndarray):
 
     def radius(dirs: np.ndarray) -> np.ndarray:
         face, _, hit = target.intersect(center + far * dirs, -dirs)
-        out = coarse(dirs)
         ok = face >= 0
+        out = np.empty(len(dirs))
         out[ok] = np.linalg.norm(hit[ok] - center, axis=1)
+        out[~ok] = coarse(dirs[~ok])
         return out
 
     return radius
