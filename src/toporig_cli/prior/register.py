@@ -54,15 +54,21 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
         (N, 3) float64 registered positions.
     """
     import scipy.sparse as sp
-    from scipy.sparse.linalg import factorized
 
-    n = len(warped)
     e = unique_edges(t_faces)
+    solved = _with_movable(len(warped), e, movable)
+    if not solved.any():
+        return np.array(warped, np.float64)
+    e = e[solved[e[:, 0]]]
+    local = np.cumsum(solved) - 1
+    n = int(solved.sum())
     inc = sp.coo_matrix((np.r_[np.ones(len(e)), -np.ones(len(e))],
-                         (np.r_[np.arange(len(e)), np.arange(len(e))], np.r_[e[:, 0], e[:, 1]])),
-                        shape=(len(e), n)).tocsr()
+                         (np.r_[np.arange(len(e)), np.arange(len(e))],
+                          np.r_[local[e[:, 0]], local[e[:, 1]]])), shape=(len(e), n)).tocsr()
     lap = (inc.T @ inc).tocsc()
-    rest = lap @ warped
+    start = warped[solved]
+    rest = lap @ start
+    movable, t_label = movable[solved], t_label[solved]
     f_lab3 = head_label[head_f]
     f_lab = np.where((f_lab3 == f_lab3[:, :1]).all(1), f_lab3[:, 0], 0)
     indexes = {}
@@ -70,9 +76,10 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
         allowed = head_allowed & ((f_lab == lab) | (f_lab == 0)) if lab else head_allowed
         if allowed.any():
             indexes[lab] = TriangleIndex(head_v, head_f, allowed)
-    x = warped.copy()
+    x = start.copy()
+    sub_faces = local[t_faces[solved[t_faces[:, 0]]]]
     for alpha in config.stiffness:
-        normals = vertex_normals(x, t_faces)
+        normals = vertex_normals(x, sub_faces)
         target = np.zeros_like(x)
         weight = np.zeros(n)
         for lab, index in indexes.items():
@@ -87,8 +94,31 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
             break
         weight[dist > config.reject * np.median(dist[live])] = 0.0
         a = alpha * lap + sp.diags(weight + config.tether)
-        solve = factorized(a.tocsc())
-        rhs = alpha * rest + weight[:, None] * target + config.tether * warped
-        x = np.stack([solve(rhs[:, c]) for c in range(3)], 1)
-    return x
+        rhs = alpha * rest + weight[:, None] * target + config.tether * start
+        x = _solve_spd(a.tocsc(), rhs)
+    out = warped.copy()
+    out[solved] = x
+    return out
+
+
+def _with_movable(n: int, edges: np.ndarray, movable: np.ndarray) -> np.ndarray:
+    """(n,) bool: the vertices of connected components with a movable vertex. The others take
+    no data, so the membrane and the tether keep them exactly at their warped start."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    return np.isin(comp, np.unique(comp[movable]))
+
+
+def _solve_spd(a, rhs: np.ndarray) -> np.ndarray:
+    """(n, 3) solution of the symmetric positive definite sparse system ``a``: SuperLU in
+    its symmetric mode (minimum degree on A + A^T, diagonal pivots), a quarter faster than
+    its default column ordering with partial pivoting here."""
+    from scipy.sparse.linalg import splu
+
+    lu = splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+              options={"SymmetricMode": True})
+    return lu.solve(np.ascontiguousarray(rhs))
 
