@@ -101,3 +101,33 @@ def eyeball(case, pts):
     if DROPB: q[_R["brows"]] = np.nan
     q = np.r_[q, fit0.to_template.inverse().apply(tpts)]
     return _read_anchors(case, pts, fit_to_head(case.vertices, case.faces, q, tm2))
+from toporig_cli.prior.expressions import PriorConfig as _PC
+from toporig_cli.prior.register import RegisterConfig as _RC
+def _cfg(**kw):
+    reg = kw.pop("reg", None)
+    c = _replace(_PC(), **kw)
+    if reg is not None: c = _replace(c, register=_replace(_RC(), **reg))
+    return c
+def _ref_cfg(case, pts, cfg, drop=None):
+    q = pts.copy()
+    if drop is not None: q[drop] = np.nan
+    return _read_anchors(case, pts, fit_to_head(case.vertices, case.faces, q, TM, cfg))
+def tps3(case, pts): return _ref_cfg(case, pts, _cfg(smoothing=3.0))
+def tps1(case, pts): return _ref_cfg(case, pts, _cfg(smoothing=1.0))
+def tps03(case, pts): return _ref_cfg(case, pts, _cfg(smoothing=0.3))
+def nb_tps1(case, pts): return _ref_cfg(case, pts, _cfg(smoothing=1.0), _R["brows"])
+def nb_tps03(case, pts): return _ref_cfg(case, pts, _cfg(smoothing=0.3), _R["brows"])
+def regloose(case, pts): return _ref_cfg(case, pts, _cfg(reg=dict(stiffness=(20.0, 5.0, 2.0, 0.5, 0.2))))
+def regtether(case, pts): return _ref_cfg(case, pts, _cfg(reg=dict(tether=0.01)))
+def noid(case, pts): return _ref_cfg(case, pts, _cfg(identity=None))
+def r3(case, pts): return _ref_cfg(case, pts, _cfg(reg=dict(stiffness=(20.0, 2.0, 0.5))))
+def r2(case, pts): return _ref_cfg(case, pts, _cfg(reg=dict(stiffness=(5.0, 0.5))))
+import toporig_cli.prior.refine as _RF
+_DET0 = _RF.DETECTED.copy()
+_EYES = np.r_[RIGHT_EYE_RING, LEFT_EYE_RING]
+def ref_eyes(case, pts):
+    _RF.DETECTED = np.setdiff1d(_DET0, _EYES)
+    try:
+        return _RF.refine_points(case.vertices, case.faces, pts)[0]
+    finally:
+        _RF.DETECTED = _DET0
