@@ -164,9 +164,7 @@ def test_empty_sockets_get_eyeballs(ict_dir: Path, kind: str):
     eyes = find_eyes(mesh, lm)
     assert [e.side for e in eyes] == ["left", "right"] and all(e.fused for e in eyes)
     for eye in eyes:
-        # ICT's own: 1.575 cm; an eye whose iris landmark lands on the hole's rim instead of
-        # falling in takes an adult-sized ball from its corners (0.45 eye widths: 1.19 cm)
-        assert 1.1 < eye.radius < 1.8
+        assert 1.2 < eye.radius < 1.8  # ICT's own: 1.575 cm
         assert abs(eye.center[0]) > 2.0 and (eye.center[0] > 0) == (eye.side == "left")
     moved = set()
     for eye in eyes:

@@ -151,11 +151,14 @@ def find_eyes(mesh: WeldedMesh, landmarks: LandmarkSet,
                                        eye_skin)
         if eye is None:
             color = (source_colors or {}).get(k) if k is not None else None
+            # a hole no wider than the eye's corners is its opening, wherever the iris lands
+            eye_hole = len(rim) > 0 and float(np.ptp(rim @ left)) <= width
             if eye_skin is not None and not len(rim):  # an empty socket that is a closed cup
                 rim = socket_opening(eye_skin, opening, width, up, forward)
                 eye_skin = eye_skin.with_openings(eye_skin.openings + [rim])
-            if p is not None and len(rim) and (p - rim.mean(0)) @ forward < -0.25 * width:
-                p = None  # the iris landmark fell into the socket
+            if p is not None and len(rim) and (
+                    eye_hole or (p - rim.mean(0)) @ forward < -0.25 * width):
+                p = None  # the iris landmark fell into the socket, or onto the hole's rim
             eye = _inserted_eye(eye_skin, p, opening, width, rim, up, forward, color)
         if eye is None:
             log.warning("gaze: no eyeball fits behind the lids near %s: none inserted",
