@@ -174,3 +174,29 @@ def test_ray_targets_of_one_mesh_share_their_bvh():
     o, d = np.array([[0.2, 0.3, 5.0]]), np.array([[0.0, 0.0, -1.0]])
     assert np.allclose(a.intersect(o, d)[2], [[0.2, 0.3, 0.0]])
     assert np.allclose(moved.intersect(o, d)[2], [[0.2, 0.3, 1.0]])
+
+
+@pytest.mark.parametrize("scale, offset", [(1.0, 0.0), (100.0, 0.0), (0.01, 5.0)])
+def test_embree_scene_hits_as_trimesh_does(scale, offset):
+    """The direct embreex scene (``render.EmbreeScene``) gives trimesh's embree intersector's
+    hits bit for bit (same shift and scale for float32), in m, cm and mm and off the origin,
+    on a mesh with unreferenced vertices."""
+    import trimesh
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    from toporig_cli.landmarks.render import EmbreeScene
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    bumpy = sphere.vertices * (1 + 0.05 * np.sin(7 * sphere.vertices[:, :1]))
+    v = np.r_[bumpy, [[9.0, 9.0, 9.0]]] * scale + offset  # the last vertex is in no face
+    f = np.asarray(sphere.faces, np.int64)
+    rng = np.random.default_rng(0)
+    o = (rng.normal(size=(5000, 3)) * 3 * scale + offset).astype(np.float32)
+    d = (offset - o) / np.linalg.norm(offset - o, axis=1, keepdims=True)
+    d = (d + rng.normal(size=d.shape) * 0.1).astype(np.float32)
+    ours = EmbreeScene(v, f).run(o, d, output=1)
+    theirs = RayMeshIntersector(trimesh.Trimesh(v, f, process=False, validate=False))._scene.run(
+        o, d, output=1)
+    assert (np.asarray(ours["primID"]) >= 0).mean() > 0.5
+    for key in ("primID", "u", "v", "tfar"):
+        assert np.array_equal(np.asarray(ours[key]), np.asarray(theirs[key])), key

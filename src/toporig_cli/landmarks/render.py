@@ -1,4 +1,4 @@
-"""CPU ray-cast renderer: embree (trimesh + embreex) first hits give per-pixel depth, normal, face
+"""CPU ray-cast renderer: embree (embreex) first hits give per-pixel depth, normal, face
 id and barycentrics; ``shading`` turns them into colours (several lighting styles of one ray
 cast, ``shade``).
 
@@ -42,20 +42,56 @@ _bvhs: OrderedDict[bytes, object] = OrderedDict()
 _bvhs_lock = threading.Lock()
 
 
-def shared_intersector(vertices: np.ndarray, faces: np.ndarray):
-    """trimesh's embree intersector of a mesh, the same object for meshes of equal contents
-    among the last ``SHARED_BVHS`` asked for (the BVH is built on its first ray cast)."""
-    import trimesh
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
+class EmbreeScene:
+    """An embree BVH of one triangle mesh (embreex), built on the first query, in a frame
+    shifted to the mesh's lower corner and scaled to a 100-unit diagonal, as trimesh's embree
+    intersector does for float32 precision (and without importing trimesh: 0.8 s)."""
 
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.vertices, self.faces = vertices, faces
+        self._scene = None
+        self._lock = threading.Lock()
+
+    def _build(self):
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        with self._lock:
+            if self._scene is None:
+                referenced = np.zeros(len(self.vertices), bool)
+                referenced[self.faces.ravel()] = True
+                used = self.vertices[referenced]
+                diagonal = float((np.ptp(used, axis=0) ** 2).sum() ** 0.5)
+                self.origin = self.vertices.min(axis=0)
+                self.scale = 100.0 / diagonal if diagonal > 1e-12 else 100.0
+                # only the vertices in faces go in: embreex's copy costs per vertex (40 ms for
+                # a 50k-vertex array under a thousand triangles)
+                local = (np.cumsum(referenced) - 1).astype(np.int32)
+                scene = rtcore_scene.EmbreeScene()
+                TriangleMesh(scene=scene,
+                             vertices=((used - self.origin) * self.scale).astype(np.float32),
+                             indices=local[self.faces])
+                self._scene = scene
+        return self._scene
+
+    def run(self, origins: np.ndarray, directions: np.ndarray, **kwargs):
+        """embree's query (``rtcore_scene.EmbreeScene.run``) on rays in the mesh's frame."""
+        scene = self._scene if self._scene is not None else self._build()
+        shifted = (np.asarray(origins, np.float64) - self.origin) * self.scale
+        return scene.run(shifted.astype(np.float32), np.asarray(directions, np.float32),
+                         **kwargs)
+
+
+def shared_intersector(vertices: np.ndarray, faces: np.ndarray) -> EmbreeScene:
+    """The embree scene of a mesh, the same object for meshes of equal contents among the
+    last ``SHARED_BVHS`` asked for (the BVH is built on its first ray cast)."""
     digest = hashlib.blake2b(vertices.tobytes(), digest_size=20)
     digest.update(faces.tobytes())
     key = digest.digest() + np.array([len(vertices), len(faces)], np.int64).tobytes()
     with _bvhs_lock:
         found = _bvhs.pop(key, None)
         if found is None:
-            mesh = trimesh.Trimesh(vertices, faces, process=False, validate=False)
-            found = RayMeshIntersector(mesh)
+            found = EmbreeScene(vertices, faces)
         _bvhs[key] = found
         while len(_bvhs) > SHARED_BVHS:
             _bvhs.popitem(last=False)
@@ -146,7 +182,7 @@ class RayTarget:
     def occluded(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """(N,) bool: rays (N, 3) + (N, 3) unit directions that hit the mesh anywhere (embree's
         occlusion query: it stops at any hit and reports nothing else)."""
-        res = self._intersector._scene.run(np.asarray(origins, np.float32),
+        res = self._intersector.run(np.asarray(origins, np.float32),
                                            np.asarray(directions, np.float32), query="OCCLUDED")
         return np.asarray(res) >= 0
 
@@ -154,7 +190,7 @@ class RayTarget:
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Like ``intersect`` but only for the rays that hit: (ray indices (N_hit,), faces
         (N_hit,), barycentrics (N_hit, 3), points (N_hit, 3))."""
-        res = self._intersector._scene.run(np.asarray(origins, np.float32),
+        res = self._intersector.run(np.asarray(origins, np.float32),
                                            np.asarray(directions, np.float32), output=1)
         face = np.asarray(res["primID"])
         hit = np.flatnonzero((face >= 0) & (face < len(self.faces)))
