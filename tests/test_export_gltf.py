@@ -370,3 +370,26 @@ def test_dense_targets_on_request(tmp_path):
                 acc = g.accessors[tgt["POSITION"]]
                 assert acc.sparse is None and acc.bufferView is not None
     _assert_validates(out)
+
+
+@needs_validator
+def test_validator_started_before_its_file(tmp_path):
+    """``PendingValidation`` starts node before the file exists and reports on it once written,
+    as ``validate_gltf`` does; a missing file is one InputError, and a cancelled or abandoned
+    validator leaves no process behind."""
+    from toporig_cli.errors import InputError
+    from toporig_cli.export.validate import PendingValidation, validate_gltf
+
+    asset = load_asset(make_glb(tmp_path))
+    out = tmp_path / "later.glb"
+    pending = PendingValidation()
+    write_gltf(asset, _zero_targets(asset), NAMES, out)
+    report = pending.report(out)
+    assert report["issues"]["numErrors"] == 0
+    assert report["uri"] == "later.glb"
+    assert report["issues"] == validate_gltf(out)["issues"]
+    with pytest.raises(InputError, match="not found"):
+        PendingValidation().report(tmp_path / "missing.glb")
+    with PendingValidation() as abandoned:
+        pass
+    assert abandoned.proc.returncode is not None

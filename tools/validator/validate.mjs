@@ -1,5 +1,6 @@
 // Print the Khronos glTF-Validator JSON report of one .gltf/.glb file on stdout.
 // Usage: node validate.mjs FILE [MAX_ISSUES]
+// FILE "-": the path is read from stdin (a caller starts node while it writes the file).
 // External resources (buffers, images) are read relative to FILE's folder; a uri that leaves
 // the folder is refused. Exit code 0 when a report was printed (whatever its severities),
 // 2 when the file could not be read at all.
@@ -7,7 +8,13 @@ import { readFile } from "node:fs/promises";
 import path from "node:path";
 import validator from "gltf-validator";
 
-const file = process.argv[2];
+async function readStdin() {
+  const chunks = [];
+  for await (const chunk of process.stdin) chunks.push(chunk);
+  return Buffer.concat(chunks).toString("utf8").trim();
+}
+
+const file = process.argv[2] === "-" ? await readStdin() : process.argv[2];
 const maxIssues = Number(process.argv[3] || 1000);
 if (!file) {
   console.error("usage: node validate.mjs FILE [MAX_ISSUES]");

@@ -6,6 +6,7 @@ CLI's ``rig`` runs per file.
 from __future__ import annotations
 
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,29 +18,34 @@ from toporig_cli.rig.targets import RigResult
 
 def write_rig(asset: Asset, result: RigResult, out: Path, validate: bool = True) -> dict:
     """Write the rig as glTF/GLB (``export.gltf.write_gltf``), then run the Khronos validator
-    when it is installed. Returns {"files": [...], "validator": {...} or None}; timings go to
+    when it is installed (started before the file is written, so node's start is hidden behind
+    the writing). Returns {"files": [...], "validator": {...} or None}; timings go to
     ``result.timings["export"]`` / ``["validate"]``."""
     from toporig_cli.export.gltf import write_gltf
+    from toporig_cli.export.validate import PendingValidation, ValidatorMissing, count_errors
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    mesh = result.welded
-    targets = mesh.scatter(result.deltas)
-    files = write_gltf(asset, targets, list(result.names), out, extra_primitives=result.extras,
-                       welded=mesh)
-    result.timings["export"] = time.perf_counter() - t0
-    result.info.setdefault("cpu_s", {})["export"] = round(time.process_time() - c0, 3)
-    report = None
+    pending = None
     if validate:
-        from toporig_cli.export.validate import ValidatorMissing, count_errors, validate_gltf
-
-        t0 = time.perf_counter()
         try:
-            rep = validate_gltf(files[0])
-            report = {"errors": count_errors(rep),
-                      "warnings": int(rep.get("issues", {}).get("numWarnings", 0))}
+            pending = PendingValidation()  # node loads while the file is written
         except ValidatorMissing:
-            report = None
-        result.timings["validate"] = time.perf_counter() - t0
+            pass
+    with pending if pending is not None else nullcontext():
+        t0, c0 = time.perf_counter(), time.process_time()
+        mesh = result.welded
+        targets = mesh.scatter(result.deltas)
+        files = write_gltf(asset, targets, list(result.names), out,
+                           extra_primitives=result.extras, welded=mesh)
+        result.timings["export"] = time.perf_counter() - t0
+        result.info.setdefault("cpu_s", {})["export"] = round(time.process_time() - c0, 3)
+        report = None
+        if validate:
+            t0 = time.perf_counter()
+            if pending is not None:
+                rep = pending.report(files[0])
+                report = {"errors": count_errors(rep),
+                          "warnings": int(rep.get("issues", {}).get("numWarnings", 0))}
+            result.timings["validate"] = time.perf_counter() - t0
     return {"files": [str(f) for f in files], "validator": report}
 
 

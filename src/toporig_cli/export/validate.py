@@ -59,6 +59,53 @@ def find_validator() -> tuple[str, Path]:
     return node, script
 
 
+class PendingValidation:
+    """A validator started before its file exists: node and the validator (0.4 s) load while
+    the file is written, then ``report`` hands it the path. ``cancel`` (or leaving a ``with``
+    block without a report) stops it.
+
+    Raises ValidatorMissing when node or the package is missing."""
+
+    def __init__(self, max_issues: int = 1000) -> None:
+        node, script = find_validator()
+        self.proc = subprocess.Popen([node, str(script), "-", str(max_issues)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+
+    def report(self, path: str | os.PathLike) -> dict[str, Any]:
+        """The validator's JSON report of ``path``, as a dict (``validate_gltf``)."""
+        p = Path(path)
+        if not p.is_file():
+            self.cancel()
+            raise InputError(f"{p}: file not found")
+        try:
+            out, err = self.proc.communicate(str(p.resolve()) + "\n",
+                                             timeout=VALIDATOR_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.cancel()
+            raise ExportError(f"{p}: glTF-Validator timed out after {VALIDATOR_TIMEOUT_S} s") \
+                from None
+        if self.proc.returncode != 0:
+            msg = (err.strip().splitlines() or ["no output"])[-1]
+            raise ExportError(f"{p}: glTF-Validator failed: {msg}")
+        try:
+            return json.loads(out)
+        except json.JSONDecodeError:
+            raise ExportError(f"{p}: glTF-Validator printed no JSON report") from None
+
+    def cancel(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.communicate()
+
+    def __enter__(self) -> "PendingValidation":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.returncode is None:
+            self.cancel()
+
+
 def validate_gltf(path: str | os.PathLike, max_issues: int = 1000) -> dict[str, Any]:
     """Validate one file; the validator's JSON report as a dict.
 
@@ -70,21 +117,8 @@ def validate_gltf(path: str | os.PathLike, max_issues: int = 1000) -> dict[str, 
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: file not found")
-    node, script = find_validator()
-    try:
-        proc = subprocess.run([node, str(script), str(p.resolve()), str(max_issues)],
-                              capture_output=True, text=True, timeout=VALIDATOR_TIMEOUT_S,
-                              check=False)
-    except subprocess.TimeoutExpired:
-        raise ExportError(f"{p}: glTF-Validator timed out after {VALIDATOR_TIMEOUT_S} s") \
-            from None
-    if proc.returncode != 0:
-        msg = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        raise ExportError(f"{p}: glTF-Validator failed: {msg}")
-    try:
-        return json.loads(proc.stdout)
-    except json.JSONDecodeError:
-        raise ExportError(f"{p}: glTF-Validator printed no JSON report") from None
+    with PendingValidation(max_issues) as pending:
+        return pending.report(p)
 
 
 def issue_rows(report: dict[str, Any]) -> list[tuple[str, str, str, str]]:
