@@ -308,3 +308,20 @@ def test_lash_cards_take_lash_motion(ict_dir, welded) -> None:
     assert (lash & moving).sum() > 500
     assert mae["lashes"][0] < 0.45 and mae["lashes"][0] < 0.3 * mae["bare"][0]
     assert mae["lashes"][1] < 0.1
+
+
+def test_tps_warp_is_scipys_thin_plate_spline() -> None:
+    """``tps_warp`` solves RBFInterpolator's thin-plate system itself (no scipy.interpolate
+    import on the rig's path): the same warp, stiff or tight, to rounding."""
+    from scipy.interpolate import RBFInterpolator
+
+    from toporig_cli.prior.expressions import tps_warp
+
+    t = bundled_template()
+    src = t.landmarks[np.isfinite(t.landmarks).all(1)]
+    dst = src + np.random.default_rng(3).normal(0.0, 0.3, src.shape)
+    spread = float(((src - src.mean(0)) ** 2).sum(1).mean())
+    for smoothing in (10.0, 1e-3):
+        ref = RBFInterpolator(src, dst - src, kernel="thin_plate_spline", degree=1,
+                              smoothing=smoothing * spread)(t.vertices)
+        assert np.abs(tps_warp(src, dst, t.vertices, smoothing) - t.vertices - ref).max() < 1e-8

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from toporig_cli.prior.expressions import Prior
+from toporig_cli.prior.surface import at_points
 
 SHRINK = 300.0
 """Pseudo-count of zero error added to every template vertex's average: the bary weight of
@@ -59,11 +60,11 @@ class TemplateCorrection:
         table = self.deltas
         if corners.size and corners.max() >= table.shape[1]:  # parts appended after the fit
             table = np.pad(table, ((0, 0), (0, int(corners.max()) + 1 - table.shape[1]), (0, 0)))
-        inverse = prior.to_template.inverse()
-        for k, name in enumerate(prior.controls):
-            if name in rows:
-                at = np.einsum("vj,vjc->vc", prior.bary, table[rows[name]][corners])
-                out[k] = inverse.apply_vectors(at)
+        ks = [k for k, name in enumerate(prior.controls) if name in rows]
+        if ks:
+            at = at_points(table[[rows[prior.controls[k]] for k in ks]], corners, prior.bary,
+                           np.float64)
+            out[ks] = prior.to_template.inverse().apply_vectors(at)
         return out
 
     def restricted(self, controls: tuple[str, ...], meta: dict | None = None

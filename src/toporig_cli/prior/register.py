@@ -11,6 +11,7 @@ rounds (non-rigid ICP, Amberg et al. 2007, in its simplest linear form). Far-off
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,11 +72,15 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
     movable, t_label = movable[solved], t_label[solved]
     f_lab3 = head_label[head_f]
     f_lab = np.where((f_lab3 == f_lab3[:, :1]).all(1), f_lab3[:, 0], 0)
-    indexes = {}
-    for lab in np.unique(t_label[movable]).tolist():
-        allowed = head_allowed & ((f_lab == lab) | (f_lab == 0)) if lab else head_allowed
-        if allowed.any():
-            indexes[lab] = TriangleIndex(head_v, head_f, allowed)
+    labels = [lab for lab in np.unique(t_label[movable]).tolist()
+              if (head_allowed & ((f_lab == lab) | (f_lab == 0) | (lab == 0))).any()]
+
+    def index(lab: int) -> TriangleIndex:
+        return TriangleIndex(head_v, head_f, head_allowed & ((f_lab == lab) | (f_lab == 0))
+                             if lab else head_allowed)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:  # k-d tree builds free the GIL
+        indexes = dict(zip(labels, pool.map(index, labels)))
     x = start.copy()
     sub_faces = local[t_faces[solved[t_faces[:, 0]]]]
     for alpha in config.stiffness:

@@ -13,6 +13,8 @@ labelled, differently: upper and lower lip never average).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -118,10 +120,11 @@ def smooth_folds(deltas: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
     ring = vertex_adjacency(faces, v)
     torn = _tear_test(vertices, faces, stretch)
     out = np.array(deltas, np.float32)
-    for k in range(len(out)):
+
+    def smooth(k: int) -> None:
         bad = torn(out[k])
         if not bad.any():
-            continue
+            return
         near = k_ring(faces, v, np.unique(faces[bad]), rings, adjacency=ring)
         idx = np.flatnonzero(near & ~frozen)
         rows = mean[idx]
@@ -129,4 +132,7 @@ def smooth_folds(deltas: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
         for _ in range(passes):
             d[idx] = rows @ d
         out[k] = d
+
+    with ThreadPoolExecutor(max_workers=2) as pool:  # one control each; numpy frees the GIL
+        list(pool.map(smooth, range(len(out))))
     return out

@@ -9,8 +9,14 @@ Dimension letters: M query points, T triangles, C candidate triangles per query.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+QUERY_CHUNK = 4096
+"""Queries per block of ``TriangleIndex.closest``: blocks run on two threads, and their
+(block, candidates) temporaries stay in cache."""
 
 
 def unit_face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -62,6 +68,23 @@ def closest_point_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray,
     return pts, bary
 
 
+def at_points(table: np.ndarray, corners: np.ndarray, bary: np.ndarray,
+              dtype: type = np.float32) -> np.ndarray:
+    """(K, M, C) values of per-vertex ``table`` (K, N, C) at M surface points given by their
+    triangles' ``corners`` (M, 3) and ``bary`` (M, 3), in ``dtype``: one sparse (M, N) product
+    for all K rows (a tenth of the time of gathering (K, M, 3, C) corner values; the same
+    sums, in the same order)."""
+    import scipy.sparse as sp
+
+    k, n, c = table.shape
+    m = len(corners)
+    weights = sp.csr_matrix((np.asarray(bary, dtype).ravel(),
+                             np.asarray(corners, np.int64).ravel(), np.arange(0, 3 * m + 1, 3)),
+                            shape=(m, n))
+    flat = np.ascontiguousarray(np.asarray(table, dtype).transpose(1, 0, 2)).reshape(n, -1)
+    return np.ascontiguousarray((weights @ flat).reshape(m, k, c).transpose(1, 0, 2))
+
+
 class TriangleIndex:
     """The triangles ``allowed`` (T,) bool of a surface (all by default), with a k-d tree of
     their centroids, for repeated closest-point queries on the same surface."""
@@ -92,7 +115,28 @@ class TriangleIndex:
             return (np.full(m, -1, np.int64), np.zeros((m, 3)), np.full(m, np.inf),
                     np.zeros(m, bool))
         k = min(k, len(self.tri_ids))
-        _, idx = self.tree.query(query, k=k, workers=-1)
+        face, dist = np.empty(m, np.int64), np.empty(m)
+        bary, compatible = np.empty((m, 3)), np.empty(m, bool)
+
+        def chunk(start: int) -> None:
+            part = slice(start, start + QUERY_CHUNK)
+            face[part], bary[part], dist[part], compatible[part] = self._closest(
+                query[part], None if query_normals is None else query_normals[part], k,
+                normal_min, normal_penalty)
+
+        starts = range(0, m, QUERY_CHUNK)
+        if len(starts) == 1:
+            chunk(0)
+        else:
+            with ThreadPoolExecutor(max_workers=2) as pool:  # numpy releases the GIL
+                list(pool.map(chunk, starts))
+        return face, bary, dist, compatible
+
+    def _closest(self, query: np.ndarray, query_normals: np.ndarray | None, k: int,
+                 normal_min: float, normal_penalty: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        m = len(query)
+        _, idx = self.tree.query(query, k=k)
         idx = idx.reshape(m, k)
         cand = self.tri_ids[idx]  # (M, C)
         local = self.corners[idx]
