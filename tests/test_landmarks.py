@@ -119,6 +119,21 @@ def test_24_axis_aligned_rotations(small_head):
     assert max(med) < AXIS_MEDIAN_MM and max(p90) < AXIS_P90_MM
 
 
+def test_conventional_frames_are_searched_first(small_head):
+    """A head facing +Z with +Y up (glTF, OBJ) and one facing -Y with +Z up (Blender) are found
+    in their first axis view, upright: the search tries the conventions first."""
+    v, f, _ = small_head
+    z_up = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # +Y -> +Z, +Z -> -Y
+    for verts, up, fwd in ((v, UP, FWD), (v @ z_up.T, [0.0, 0.0, 1.0], [0.0, -1.0, 0.0])):
+        det = detect_landmarks_full(verts, f)
+        first = next(i for i, line in enumerate(det.tried) if ": fit" in line)
+        # +Z first (upright, roll 0); a Z-up head after the 4 rolls of the view from above
+        assert det.tried[first] == det.tried[0 if fwd[2] else 4]
+        assert det.tried[first].startswith(f"forward {'+Z' if fwd[2] else '-Y'} at 256 px: fit")
+        assert det.views <= 14  # the old axis order took 24 or more for +Z
+        assert np.allclose(det.landmarks.up, up) and np.allclose(det.landmarks.forward, fwd)
+
+
 def test_random_tilts(small_head):
     v, f, ref = small_head
     rng = np.random.default_rng(3)

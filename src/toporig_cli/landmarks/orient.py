@@ -73,6 +73,14 @@ SNAP_DEG = 3.0
 """A refined frame this close to an axis-aligned one is snapped to it."""
 AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
                 np.float64)
+SEARCH_AXES = np.array([[0, 0, 1], [0, -1, 0], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0]],
+                       np.float64)
+"""The forward axes in the order the search tries them: the conventions first (glTF, OBJ and
+most sculpts face +Z with +Y up; Blender's Z-up exports face -Y), so a plain head is found in
+its first view."""
+UPRIGHT = np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0]], np.float64)
+"""The up axis a view along a forward axis starts from: the first of these perpendicular to
+it (+Y, or +Z when looking along Y), so a head in a conventional frame is upright at roll 0."""
 
 
 @dataclass
@@ -238,7 +246,7 @@ class _Search:
             if self.up is not None:
                 ref_up, rolls = self.up, (0,)
             else:
-                ref_up = AXES[np.argmin(np.abs(AXES @ f))]
+                ref_up = _upright(f)
                 ref_up, rolls = ref_up - f * (ref_up @ f), (0, 1, 2, 3)
             frame = head_frame(ref_up, f)
             cam = frame_mesh(self.target.vertices, frame[1], frame[2], width=size, height=size)
@@ -311,12 +319,17 @@ def _forward_candidates(up: np.ndarray | None, forward: np.ndarray | None) -> li
         return [np.asarray(forward, np.float64) / np.linalg.norm(forward)]
     if up is not None:
         u = np.asarray(up, np.float64) / np.linalg.norm(up)
-        fwds = [a for a in AXES if abs(a @ u) < 0.5]
+        fwds = [a for a in SEARCH_AXES if abs(a @ u) < 0.5]
         if len(fwds) < 4:  # up not axis-aligned: sample forwards perpendicular to it
             e = head_frame(u, AXES[np.argmin(np.abs(AXES @ u))])
             fwds = [e[2], -e[2], e[0], -e[0]]
         return fwds
-    return list(AXES)
+    return list(SEARCH_AXES)
+
+
+def _upright(forward: np.ndarray) -> np.ndarray:
+    """The ``UPRIGHT`` axis a view along ``forward`` starts from."""
+    return UPRIGHT[np.argmax(np.abs(UPRIGHT @ forward) < 0.5)]
 
 
 def _better(a: Candidate | None, b: Candidate | None) -> Candidate | None:
@@ -343,8 +356,7 @@ def find_orientation(target: RayTarget, detector: FaceDetector, *, up: np.ndarra
             turned = search.turned_views(_distinct(seeds), size)
         else:  # nothing anywhere: turn around every axis frame, rolled too
             fwds = _forward_candidates(search.up, search.forward)
-            ups = [search.up if search.up is not None else AXES[np.argmin(np.abs(AXES @ f))]
-                   for f in fwds]
+            ups = [search.up if search.up is not None else _upright(f) for f in fwds]
             turned = search.turned_views([(u - f * (u @ f), f) for u, f in zip(ups, fwds)], size,
                                          BLIND_TURNS, (0,) if search.up is not None else
                                          (0, 1, 2, 3))
