@@ -74,8 +74,12 @@ class BufferBuilder:
         n = len(d)
         rows = np.flatnonzero((d != 0).any(axis=1))
         acc: dict[str, Any] = {"componentType": FLOAT, "count": n, "type": "VEC3"}
-        lo = d.min(0) if n else np.zeros(3, np.float32)
-        hi = d.max(0) if n else np.zeros(3, np.float32)
+        lo = hi = np.zeros(3, np.float32)
+        if len(rows) == n:
+            lo, hi = d.min(0), d.max(0)
+        elif len(rows):  # the bounds of the moving rows and of the zeros
+            moving = d[rows]
+            lo, hi = np.minimum(moving.min(0), 0.0), np.maximum(moving.max(0), 0.0)
         acc["min"], acc["max"] = [json_number(x) for x in lo], [json_number(x) for x in hi]
         isize = 2 if n <= 65536 else 4
         if not self.sparse:
