@@ -4,7 +4,8 @@ Search, in phases that stop as soon as a candidate fits well (``GOOD_RESIDUAL``)
 
 1. Axis views: for each of the 6 axis directions taken as ``forward`` one small frontal view
    (``SEARCH_SIZE`` px), run through the detector rolled by 0/90/180/270 degrees (an image
-   rotation: 24 axis-aligned frames for 6 renders). A head in a plain frame ends here.
+   rotation: 24 axis-aligned frames for 6 renders), conventional frames first
+   (``SEARCH_AXES``, ``UPRIGHT``). A head in a plain frame ends here, most in the first view.
 2. Turned views (a finer yaw/pitch search): views yawed by ``TURNS`` around the frames of the
    best candidates so far (a face seen at 30-60 deg off an axis is often found in some view,
    badly), or around every axis frame when nothing was found; every view of this phase is also
