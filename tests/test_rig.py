@@ -444,3 +444,48 @@ def test_missing_eyes_get_inserted_eyeballs(head, net):
             ours = name.startswith("eyeLook") and name.endswith("_L" if x.side == "left"
                                                                  else "_R")
             assert (np.abs(d).max() > 0.05 * r) == ours, (x.side, name)
+
+
+def test_zero_residual_weights_load_without_torch(tmp_path):
+    """``load_rigger`` tells a corrective network whose residual head is zero from its file
+    alone (``PriorOnly``: the rig it gives is the prior's, as the network's would be); a trained
+    residual, the paper's network and unreadable files go to ``load_weights``."""
+    import torch
+
+    from toporig_cli.errors import WeightsError
+    from toporig_cli.model.bundled import PriorOnly, load_rigger
+
+    cfg = NetworkConfig(width=16, global_width=16, cond_width=16, prior_dim=7)
+    zero = TopoRigNet(cfg)
+    save_weights(tmp_path / "zero.safetensors", zero, {})
+    rigger, meta = load_rigger(tmp_path / "zero.safetensors")
+    assert isinstance(rigger, PriorOnly) and rigger.residual_is_zero() and rigger.corrective
+    assert meta["config"]["prior_dim"] == 7
+    trained = TopoRigNet(cfg)
+    with torch.no_grad():
+        trained.displacement[-1].bias[1] = 1e-3
+    save_weights(tmp_path / "trained.safetensors", trained, {})
+    net, _ = load_rigger(tmp_path / "trained.safetensors")
+    assert isinstance(net, TopoRigNet) and not net.residual_is_zero()
+    paper = TopoRigNet(NetworkConfig(width=16, global_width=16, cond_width=16))
+    save_weights(tmp_path / "paper.safetensors", paper, {})
+    assert isinstance(load_rigger(tmp_path / "paper.safetensors")[0], TopoRigNet)
+    (tmp_path / "broken.safetensors").write_bytes(b"not weights")
+    (tmp_path / "broken.json").write_text((tmp_path / "zero.json").read_text())
+    with pytest.raises(WeightsError):
+        load_rigger(tmp_path / "broken.safetensors")
+
+
+@pytest.mark.skipif(not bundled_weights().is_file(), reason="the bundled weights are not "
+                    "installed")
+def test_cli_rig_never_imports_torch_with_the_bundled_weights(tmp_path):
+    """The bundled residual is zero, so ``toporig rig`` runs the prior without importing torch
+    (about 2 s of every run a batch script starts) and writes the same rig."""
+    code = ("import runpy, sys\n"
+            f"sys.argv = ['toporig', 'rig', {str(HEAD)!r}, '-o', {str(tmp_path / 'r.glb')!r}]\n"
+            "try:\n    runpy.run_module('toporig_cli', run_name='__main__')\n"
+            "except SystemExit as exc:\n    assert not exc.code, exc.code\n"
+            "assert 'torch' not in sys.modules, 'torch was imported'\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "r.glb").is_file()

@@ -73,26 +73,47 @@ def control_list(spec: str) -> tuple[str, ...]:
 _WORKER: dict = {}
 
 
-def load_net(weights: Path | None, device: str, model: str = "toporig"):
-    """``load_weights`` with a clear message when the bundled weights are not installed."""
+def load_net(weights: Path | None, device: str, model: str = "toporig",
+             threads: int | None = None):
+    """``model.bundled.load_rigger`` with a clear message when the bundled weights are not
+    installed; a network (not ``PriorOnly``) gets ``threads`` torch threads (default
+    ``rig.predict.auto_threads``). Without a network, torch is never imported."""
     from toporig_cli.errors import WeightsError
-    from toporig_cli.model.checkpoint import bundled_weights, load_weights
+    from toporig_cli.model.bundled import bundled_weights, load_rigger
 
     if weights is None and not bundled_weights(model).is_file():
         raise WeightsError(f"the bundled weights are not installed ({bundled_weights(model)}); "
                            "pass --weights FILE.safetensors")
-    return load_weights(weights, device, model)
+    net, meta = load_rigger(weights, device, model)
+    _torch_threads(net, threads)
+    return net, meta
+
+
+def _torch_threads(net, threads: int | None) -> None:
+    """Torch's CPU threads for ``net``, when it is a network."""
+    from toporig_cli.model.bundled import PriorOnly
+
+    if isinstance(net, PriorOnly):
+        return
+    import torch
+
+    from toporig_cli.rig.predict import auto_threads
+
+    torch.set_num_threads(max(1, threads) if threads is not None else auto_threads())
+
+
+def _resolve_device(device: str) -> str:
+    from toporig_cli.rig.predict import resolve_device
+
+    return resolve_device(device)
 
 
 def _init_worker(weights: str | None, device: str, threads: int, verbose: bool = False,
                  model: str = "toporig") -> None:
-    import torch
-
     worker_signals()
     set_verbose(verbose)
-    torch.set_num_threads(max(1, threads))
     _WORKER["net"], _WORKER["meta"] = load_net(Path(weights) if weights else None, device,
-                                               model)
+                                               model, threads)
 
 
 def outputs_of(out: Path, preview: Path | None) -> tuple[Path, ...]:
@@ -194,7 +215,6 @@ def rig_cli(
     from toporig_cli.cli.landmarks import parse_axis
     from toporig_cli.rig.gaze import parse_gaze_max_deg
     from toporig_cli.rig.pipeline import RigOptions
-    from toporig_cli.rig.predict import resolve_device
 
     set_verbose(verbose)
     paths = expand_inputs(inputs)
@@ -205,7 +225,7 @@ def rig_cli(
         limits = parse_gaze_max_deg(gaze_max_deg)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    dev = resolve_device(device)
+    dev = device if device == "cpu" else _resolve_device(device)  # cpu needs no torch
     if (output is None) == (out_dir is None):
         raise InputError("give exactly one of -o/--output (one input) or --out-dir (batch)")
     if output is not None and len(paths) > 1:
@@ -239,11 +259,6 @@ def rig_cli(
             previews = [preview / f"{o.stem}.png" for o in outs]
 
     if len(paths) == 1:
-        import torch
-
-        from toporig_cli.rig.predict import auto_threads
-
-        torch.set_num_threads(auto_threads())
         _single(paths[0], outs[0], previews[0], opts, weights, heatmap, force, dev)
         return
     _batch(paths, outs, previews, opts, weights, heatmap, force, dev, jobs, verbose)
@@ -292,9 +307,7 @@ def _batch(paths: list[Path], outs: list[Path], previews: list[Path | None], opt
     threads = max(1, (os.cpu_count() or 1) // jobs)
     init = (str(weights) if weights else None, dev, threads, verbose, opts.model)
     if jobs == 1:
-        import torch
-
-        torch.set_num_threads(threads)
+        _torch_threads(net_meta[0], threads)
         _WORKER["net"], _WORKER["meta"] = net_meta
         for job in todo:
             res = _run_one(job)

@@ -9,11 +9,15 @@ import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from toporig_cli.core.asset import Asset
-from toporig_cli.model.network import TopoRigNet
 from toporig_cli.rig.pipeline import RigOptions, rig_asset
 from toporig_cli.rig.targets import RigResult
+
+if TYPE_CHECKING:
+    from toporig_cli.model.bundled import PriorOnly
+    from toporig_cli.model.network import TopoRigNet
 
 
 def write_rig(asset: Asset, result: RigResult, out: Path, validate: bool = True) -> dict:
@@ -65,7 +69,7 @@ class RigRun:
     preview: Path | None = None
 
 
-def rig_file(path: Path, out: Path, net: TopoRigNet, options: RigOptions | None = None, *,
+def rig_file(path: Path, out: Path, net: TopoRigNet | PriorOnly, options: RigOptions | None = None, *,
              meta: dict | None = None, preview: Path | None = None, heatmap: bool = False,
              validate: bool = True) -> RigRun:
     """load -> ``rig_asset`` -> ``write_rig`` (-> contact sheet), all timed."""

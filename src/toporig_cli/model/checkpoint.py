@@ -4,7 +4,6 @@ data settings, metrics). Nothing here runs code from a data file."""
 from __future__ import annotations
 
 import json
-from importlib import resources
 from pathlib import Path
 
 from safetensors import SafetensorError
@@ -12,22 +11,10 @@ from safetensors.torch import load_file, save_file
 
 from toporig_cli.core.files import atomic_path, atomic_write_bytes
 from toporig_cli.errors import WeightsError
+from toporig_cli.model.bundled import MODELS, bundled_weights  # noqa: F401 (re-exported)
 from toporig_cli.model.network import NetworkConfig, TopoRigNet
 
 WEIGHTS_FORMAT = "toporig-weights/1"
-
-
-MODELS: dict[str, str] = {"toporig": "toporig.safetensors",
-                          "paper": "toporig-paper.safetensors"}
-"""Bundled weights per ``--model``: the corrective network (prior + residual), and the paper's
-network that predicts displacements outright."""
-
-
-def bundled_weights(model: str = "toporig") -> Path:
-    """The weights shipped with the package for ``model`` (``MODELS``)."""
-    if model not in MODELS:
-        raise WeightsError(f"--model must be one of {', '.join(MODELS)}, got {model!r}")
-    return Path(str(resources.files("toporig_cli.weights") / MODELS[model]))
 
 
 def save_weights(path: Path, net: TopoRigNet, meta: dict) -> None:

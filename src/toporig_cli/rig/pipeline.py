@@ -61,10 +61,11 @@ from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import InputError, LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.landmarks.user_file import landmarks_from_file
-from toporig_cli.model.network import TopoRigNet
 from toporig_cli.rig.targets import ExtraPrimitive, RigResult
 
 if TYPE_CHECKING:
+    from toporig_cli.model.bundled import PriorOnly
+    from toporig_cli.model.network import TopoRigNet
     from toporig_cli.rig.assemble import HeadParts, JawMotion
     from toporig_cli.rig.eyes import Eye
     from toporig_cli.rig.mouth import OralParts
@@ -162,7 +163,7 @@ def output_plan(opts: RigOptions) -> tuple[tuple[str, ...], list[tuple[str, ...]
 # The rig.
 
 
-def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
+def rig_asset(asset: Asset, net: TopoRigNet | PriorOnly | str | Path | None = None,
               options: RigOptions | None = None, *, meta: dict | None = None,
               welded: WeldedMesh | None = None,
               landmarks: LandmarkSet | None = None) -> RigResult:
@@ -170,8 +171,9 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
 
     Args:
         asset: from ``io.load_asset``.
-        net: the network (``model.checkpoint.load_weights``) on ``options.device``, or a
-            weights path, or None for the bundled weights.
+        net: the network (``model.checkpoint.load_weights``) on ``options.device``, or
+            ``model.bundled.PriorOnly``, or a weights path, or None for the bundled weights
+            (``load_rigger``: without torch when their residual is zero).
         options: ``RigOptions``.
         meta: the weights' sidecar (for ``train_config.fourier``) when ``net`` is a network.
         welded, landmarks: reuse precomputed ones.
@@ -187,10 +189,10 @@ def rig_asset(asset: Asset, net: TopoRigNet | str | Path | None = None,
 
     opts = options or RigOptions()
     if net is None or isinstance(net, (str, Path)):
-        from toporig_cli.model.checkpoint import load_weights
+        from toporig_cli.model.bundled import load_rigger
 
-        net, meta = load_weights(Path(net) if net is not None else None, opts.device,
-                                 opts.model)
+        net, meta = load_rigger(Path(net) if net is not None else None, opts.device,
+                                opts.model)
     timer = _Timer()
     info: dict = {}
     names, sources = output_plan(opts)
@@ -380,7 +382,7 @@ def _inner_mouth(asset: Asset, parts: HeadParts, mesh: WeldedMesh, lm: LandmarkS
     return mouth_parts
 
 
-def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
+def _corrected(net: TopoRigNet | PriorOnly, meta: dict | None, mesh: WeldedMesh, lm: LandmarkSet,
                controls: list[str], opts: RigOptions, timer: _Timer, info: dict,
                eyes: list[Eye]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The default model: the correspondence prior (stage ``prior``; blinks lengthened for wide
@@ -389,10 +391,8 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
     ``network``; skipped when the residual is untrained). Returns the (K, V, 3) learned deltas
     and the prior's skin motion of the gaze controls."""
     from toporig_cli.model.correction import corrected_deltas, load_correction
-    from toporig_cli.model.inputs import mesh_inputs
     from toporig_cli.prior.expressions import transfer_expressions
     from toporig_cli.rig.lid_shut import prior_config
-    from toporig_cli.rig.predict import correct_prior, fourier_from_meta
 
     gaze = [g for g in GAZE if opts.gaze and opts.gaze_mode == "follow"]
     with timer("prior"):
@@ -405,6 +405,9 @@ def _corrected(net: TopoRigNet, meta: dict | None, mesh: WeldedMesh, lm: Landmar
         + ([] if net.residual_is_zero() else ["residual"])
     info["model"] = " + ".join(parts)
     if k and not net.residual_is_zero():
+        from toporig_cli.model.inputs import mesh_inputs
+        from toporig_cli.rig.predict import correct_prior, fourier_from_meta
+
         with timer("features"):
             inputs = mesh_inputs(mesh.vertices, mesh.faces, lm.points, lm.up, lm.forward)
         with timer("network"):
