@@ -26,13 +26,13 @@ vertices, T template triangles.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from toporig_cli.controls import ICT_NAMES, LEARNED
 from toporig_cli.core.geometry import vertex_normals
+from toporig_cli.core.threads import each
 from toporig_cli.errors import LandmarkError
 from toporig_cli.prior.align import Similarity, align_landmarks
 from toporig_cli.prior.identity import IdentityConfig, fit_identity
@@ -160,8 +160,7 @@ def tps_warp(src: np.ndarray, dst: np.ndarray, points: np.ndarray,
         out[start:start + chunk] += (_tps_kernel(cdist(p, src)) @ coeffs[:n]
                                      + _affine(p, shift, scale) @ coeffs[n:])
 
-    with ThreadPoolExecutor(max_workers=2) as pool:  # numpy frees the GIL: both cores
-        list(pool.map(block, range(0, len(points), chunk)))
+    each(block, range(0, len(points), chunk))
     return out
 
 
@@ -327,8 +326,7 @@ def _correspond(fit: HeadFit, tmpl: Template, faces: np.ndarray, normals: np.nda
         face[sel], bary[sel], dist[sel] = f, b, d
 
     keys = np.unique(np.stack([head_group, head_lab, jaw], 1), axis=0).tolist()
-    with ThreadPoolExecutor(max_workers=2) as pool:  # numpy releases the GIL: both cores
-        list(pool.map(match, keys))
+    each(match, keys)
     match_welded_cards(tv, faces, head_group == 0, head_lab, warped, tmpl.faces, tmpl.group,
                        tri_lab, face, bary, dist, config.candidates)
     return face, bary, dist

@@ -11,12 +11,12 @@ rounds (non-rigid ICP, Amberg et al. 2007, in its simplest linear form). Far-off
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from toporig_cli.core.geometry import unique_edges, vertex_normals
+from toporig_cli.core.threads import each
 from toporig_cli.prior.surface import TriangleIndex
 
 
@@ -79,8 +79,7 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
         return TriangleIndex(head_v, head_f, head_allowed & ((f_lab == lab) | (f_lab == 0))
                              if lab else head_allowed)
 
-    with ThreadPoolExecutor(max_workers=2) as pool:  # k-d tree builds free the GIL
-        indexes = dict(zip(labels, pool.map(index, labels)))
+    indexes = dict(zip(labels, each(index, labels)))
     x = start.copy()
     sub_faces = local[t_faces[solved[t_faces[:, 0]]]]
     for alpha in config.stiffness:

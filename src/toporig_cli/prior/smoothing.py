@@ -13,12 +13,11 @@ labelled, differently: upper and lower lip never average).
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 import scipy.sparse as sp
 
 from toporig_cli.core.geometry import k_ring, vertex_adjacency
+from toporig_cli.core.threads import each
 
 
 def _side_mean(faces: np.ndarray, group: np.ndarray, label: np.ndarray, num_vertices: int,
@@ -133,6 +132,5 @@ def smooth_folds(deltas: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
             d[idx] = rows @ d
         out[k] = d
 
-    with ThreadPoolExecutor(max_workers=2) as pool:  # one control each; numpy frees the GIL
-        list(pool.map(smooth, range(len(out))))
+    each(smooth, range(len(out)))
     return out

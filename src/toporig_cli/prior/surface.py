@@ -9,10 +9,10 @@ Dimension letters: M query points, T triangles, C candidate triangles per query.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 from scipy.spatial import cKDTree
+
+from toporig_cli.core.threads import each
 
 QUERY_CHUNK = 4096
 """Queries per block of ``TriangleIndex.closest``: blocks run on two threads, and their
@@ -124,12 +124,7 @@ class TriangleIndex:
                 query[part], None if query_normals is None else query_normals[part], k,
                 normal_min, normal_penalty)
 
-        starts = range(0, m, QUERY_CHUNK)
-        if len(starts) == 1:
-            chunk(0)
-        else:
-            with ThreadPoolExecutor(max_workers=2) as pool:  # numpy releases the GIL
-                list(pool.map(chunk, starts))
+        each(chunk, range(0, m, QUERY_CHUNK))
         return face, bary, dist, compatible
 
     def _closest(self, query: np.ndarray, query_normals: np.ndarray | None, k: int,
