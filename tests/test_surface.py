@@ -61,3 +61,54 @@ def test_edge_counts_match_the_plain_unique():
         assert np.array_equal(unique_edges(faces), want)
     assert len(boundary_edges(f)) == 0 and len(boundary_edges(open_f)) > 0
     assert edge_counts(np.zeros((0, 3), np.int64))[0].shape == (0, 2)
+
+
+def _every_candidate(v: np.ndarray, f: np.ndarray, q: np.ndarray, n: np.ndarray | None, k: int,
+                     normal_min: float, penalty: float) -> tuple[np.ndarray, np.ndarray]:
+    """The closest of all ``k`` nearest-centroid candidates, each one solved (no pruning)."""
+    from scipy.spatial import cKDTree
+
+    from toporig_cli.prior.surface import closest_point_triangles, unit_face_normals
+
+    _, idx = cKDTree(v[f].mean(1)).query(q, k=k)
+    tri = (v[f[idx]] - q[:, None, None]).astype(np.float32)  # as the index solves them
+    pts, _ = closest_point_triangles(np.zeros((len(q), 1, 3), np.float32), tri[:, :, 0], tri[:, :, 1],
+                                     tri[:, :, 2])
+    dist = np.linalg.norm(pts, axis=-1)
+    if n is not None:
+        ok = np.einsum("mci,mi->mc", unit_face_normals(v, f)[idx], n) >= normal_min
+        dist_eff = np.where(ok | ~ok.any(1, keepdims=True), dist, dist + penalty)
+    else:
+        dist_eff = dist
+    best = np.argmin(dist_eff, axis=1)
+    rows = np.arange(len(q))
+    return idx[rows, best], dist[rows, best]
+
+
+def test_pruned_candidates_give_the_closest_of_all_candidates():
+    """Only candidates whose centroid bound can beat the nearest centroid are solved; the
+    answer is the one of solving all ``k``, with and without normals and penalties."""
+    v, f = _sphere()
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(2000, 3)) * rng.uniform(0.9, 1.1, (2000, 1))
+    n = rng.normal(size=(2000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    index = TriangleIndex(v, f)
+    for normals, k, penalty in ((None, 16, np.inf), (n, 8, np.inf), (n, 16, 0.05)):
+        face, _, dist, _ = index.closest(q, normals, k=k, normal_min=0.35,
+                                         normal_penalty=penalty)
+        want_face, want_dist = _every_candidate(v, f, q, normals, k, 0.35, penalty)
+        assert np.array_equal(face, want_face)
+        assert np.array_equal(dist, want_dist)
+
+
+def test_blocks_are_equal_and_even():
+    from toporig_cli.core.threads import WORKERS, blocks
+
+    for n, most in ((4744, 4096), (10, 4096), (9000, 4096), (3, 4096), (1, 8), (0, 8)):
+        parts = blocks(n, most)
+        sizes = [p.stop - p.start for p in parts]
+        assert sum(sizes) == n and all(0 < s <= most for s in sizes)
+        assert parts == sorted(parts, key=lambda p: p.start)
+        if n >= 2 * WORKERS:
+            assert len(parts) % WORKERS == 0 and max(sizes) - min(sizes) <= 1

@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from toporig_cli.core.threads import each
+from toporig_cli.core.threads import blocks, each
 
 QUERY_CHUNK = 4096
-"""Queries per block of ``TriangleIndex.closest``: blocks run on two threads, and their
+"""Most queries per block of ``TriangleIndex.closest``: blocks run on two threads, and their
 (block, candidates) temporaries stay in cache."""
 
 
@@ -95,7 +95,10 @@ class TriangleIndex:
         self.faces = np.asarray(src_f, np.int64)
         self.tri_ids = np.arange(len(self.faces)) if allowed is None else np.nonzero(allowed)[0]
         self.corners = self.vertices[self.faces[self.tri_ids]]  # (T_allowed, 3, 3)
-        self.tree = cKDTree(self.corners.mean(axis=1)) if len(self.tri_ids) else None
+        centroids = self.corners.mean(axis=1)
+        self.tree = cKDTree(centroids) if len(self.tri_ids) else None
+        self.radius = np.linalg.norm(self.corners - centroids[:, None], axis=2).max(
+            axis=1, initial=0.0)
         self._normals: np.ndarray | None = None
 
     @property
@@ -118,40 +121,49 @@ class TriangleIndex:
         face, dist = np.empty(m, np.int64), np.empty(m)
         bary, compatible = np.empty((m, 3)), np.empty(m, bool)
 
-        def chunk(start: int) -> None:
-            part = slice(start, start + QUERY_CHUNK)
+        def chunk(part: slice) -> None:
             face[part], bary[part], dist[part], compatible[part] = self._closest(
                 query[part], None if query_normals is None else query_normals[part], k,
                 normal_min, normal_penalty)
 
-        each(chunk, range(0, m, QUERY_CHUNK))
+        each(chunk, blocks(m, QUERY_CHUNK))
         return face, bary, dist, compatible
 
     def _closest(self, query: np.ndarray, query_normals: np.ndarray | None, k: int,
                  normal_min: float, normal_penalty: float
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         m = len(query)
-        _, idx = self.tree.query(query, k=k)
-        idx = idx.reshape(m, k)
-        cand = self.tri_ids[idx]  # (M, C)
-        local = self.corners[idx]
-        local -= query[:, None, None, :]
-        # single precision about each query point: 3x faster, ~1e-7 of the local distances
-        local = local.astype(np.float32)
-        pts, bary = closest_point_triangles(np.zeros((m, 1, 3), np.float32), local[:, :, 0],
-                                            local[:, :, 1], local[:, :, 2])
-        dist = np.linalg.norm(pts, axis=-1)  # (M, C)
+        centroid_dist, idx = self.tree.query(query, k=k)
+        idx, centroid_dist = idx.reshape(m, k), centroid_dist.reshape(m, k)
         compatible = np.ones(m, bool)
+        penalized = np.zeros((m, k), bool)
         if query_normals is not None:
             ok = np.einsum("mci,mi->mc", self.normals[idx], query_normals) >= normal_min
             compatible = ok.any(axis=1)
-            dist_eff = np.where(ok | ~compatible[:, None], dist, dist + normal_penalty)
-        else:
-            dist_eff = dist
-        best = np.argmin(dist_eff, axis=1)
-        rows = np.arange(m)
-        return (cand[rows, best], bary[rows, best].astype(np.float64),
-                dist[rows, best].astype(np.float64), compatible)
+            penalized = ~ok & compatible[:, None]
+        extra = np.where(penalized, normal_penalty, 0.0)
+        # A centroid lies on its triangle, so the nearest one bounds the answer from above, and
+        # a triangle no nearer than its centroid's distance less its radius cannot beat it:
+        # only the candidates that can win are solved (about a third of them).
+        bound = (centroid_dist + extra).min(axis=1, keepdims=True)
+        lower = centroid_dist - self.radius[idx] + extra
+        rows, cols = np.nonzero(lower <= bound + 1e-5 * (np.abs(bound) + self.radius[idx]))
+        local = self.corners[idx[rows, cols]]
+        local -= query[rows, None, :]
+        # single precision about each query point: 3x faster, ~1e-7 of the local distances
+        local = local.astype(np.float32)
+        pts, bary = closest_point_triangles(np.zeros((len(rows), 3), np.float32), local[:, 0],
+                                            local[:, 1], local[:, 2])
+        dist = np.linalg.norm(pts, axis=-1)
+        scored = np.full((m, k), np.inf, np.float32)
+        scored[rows, cols] = np.where(penalized[rows, cols], dist + normal_penalty, dist)
+        pair = np.zeros((m, k), np.int64)
+        pair[rows, cols] = np.arange(len(rows))
+        r = np.arange(m)
+        best = np.argmin(scored, axis=1)
+        chosen = pair[r, best]
+        return (self.tri_ids[idx[r, best]], bary[chosen].astype(np.float64),
+                dist[chosen].astype(np.float64), compatible)
 
 
 def closest_on_surface(src_v: np.ndarray, src_f: np.ndarray, query: np.ndarray,
