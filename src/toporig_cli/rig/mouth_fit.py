@@ -105,21 +105,37 @@ def fit_mouth(parts: list[ExtraPrimitive], skin: Skin, poses: Sequence[JawPose],
     candidates = sorted(((b, s) for b in SETBACKS for s in NARROWING),
                         key=lambda c: (c[0] / SETBACKS[-1] + (1 - c[1]) / (1 - NARROWING[-1]),
                                        c[0]))
+    shaped: dict[int, list[ExtraPrimitive]] = {}
+
+    def solid_at(c: int) -> list[ExtraPrimitive]:
+        if c not in shaped:
+            back, scale = candidates[c]
+            shaped[c] = [_transformed(p, pivot, f, scale, back * width) for p in solid]
+        return shaped[c]
+
     fallback = None
-    hidden_at_neutral = []
-    for back, scale in candidates:  # first pass: stop at the first view that sees anything
-        moved = [_transformed(p, pivot, f, scale, back * width) for p in solid]
-        if _exposed_count(moved, skin, None, first=True):
-            continue
-        if not any(_exposed_count(moved, skin, pose, first=True) for pose in poses):
-            fallback = (back, scale, moved, 0)
+    views: list[JawPose | None] = [None, *poses]
+    order = list(range(len(views)))  # the view that last showed a candidate is tried first
+    neutral_shown: dict[int, bool] = {}
+    for c, (back, scale) in enumerate(candidates):
+        shown = next((v for v in order
+                      if _exposed_count(solid_at(c), skin, views[v], first=True)), None)
+        if shown is None:
+            fallback = (back, scale, solid_at(c), 0)
             break
-        hidden_at_neutral.append((back, scale, moved))
-    if fallback is None:  # none hidden at every jaw pose: the one showing the fewest points
-        for back, scale, moved in hidden_at_neutral:
-            worst = sum(_exposed_count(moved, skin, pose) for pose in poses)
+        if shown == 0 or order.index(shown) > order.index(0):
+            neutral_shown[c] = shown == 0
+        order.remove(shown)
+        order.insert(0, shown)
+    if fallback is None:  # none hidden at every jaw pose: of those hidden at neutral, the one
+        for c, (back, scale) in enumerate(candidates):  # showing the fewest points
+            if c not in neutral_shown:
+                neutral_shown[c] = bool(_exposed_count(solid_at(c), skin, None, first=True))
+            if neutral_shown[c]:
+                continue
+            worst = sum(_exposed_count(solid_at(c), skin, pose) for pose in poses)
             if fallback is None or worst < fallback[3]:
-                fallback = (back, scale, moved, worst)
+                fallback = (back, scale, solid_at(c), worst)
     if fallback is None:
         return MouthFit([], np.nan, np.nan, "not inserted: no inner mouth fits behind the lips")
     back, scale, moved, worst = fallback
