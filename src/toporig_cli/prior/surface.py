@@ -96,7 +96,8 @@ class TriangleIndex:
         self.tri_ids = np.arange(len(self.faces)) if allowed is None else np.nonzero(allowed)[0]
         self.corners = self.vertices[self.faces[self.tri_ids]]  # (T_allowed, 3, 3)
         centroids = self.corners.mean(axis=1)
-        self.tree = cKDTree(centroids) if len(self.tri_ids) else None
+        # unbalanced: built in half the time, and a k-nearest query answers the same
+        self.tree = cKDTree(centroids, balanced_tree=False) if len(self.tri_ids) else None
         self.radius = np.linalg.norm(self.corners - centroids[:, None], axis=2).max(
             axis=1, initial=0.0)
         self._normals: np.ndarray | None = None
