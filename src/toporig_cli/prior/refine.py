@@ -27,6 +27,7 @@ import numpy as np
 from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.prior.expressions import PriorConfig, fit_to_head
+from toporig_cli.prior.register import RegisterConfig
 from toporig_cli.prior.surface import closest_on_surface
 from toporig_cli.prior.template import LASHES, Template, bundled_template
 
@@ -42,10 +43,18 @@ LIP_CONTOURS = (61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 185, 40, 39, 
 DETECTED = np.array(sorted(set(LIP_CONTOURS) | set(RIGHT_EYE_RING.tolist())
                            | set(LEFT_EYE_RING.tolist()) | set(range(468, 478))))
 """Landmarks kept as detected: the lip and eye contours and the irises."""
+REFINE_CONFIG = PriorConfig(register=RegisterConfig(stiffness=RegisterConfig().stiffness[:2]))
+"""The fit the landmarks are read off: the prior's, with only the two stiffest of its four
+registration rounds (half its closest points and factorizations, about 0.9 s on a 100k-face
+head). The prior's own fit starts again from the refined landmarks, so the looser rounds are
+left to it: on the test split, ICT topology 0.09368 -> 0.09389 mm MAE and remeshed 0.07756 ->
+0.07772 (``benchmarks/results/speed``, session 19); the detection suite's medians rose
+0.00-0.03 mm, 0.06 on the turned low-poly caricatures
+(``benchmarks/results/detection_suite_session19_refine2_compare.md``)."""
 
 
 def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
-                  template: Template | None = None, config: PriorConfig = PriorConfig()
+                  template: Template | None = None, config: PriorConfig = REFINE_CONFIG
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(L, 3) ``points`` (MediaPipe-478 on the surface, NaN where missing) with every landmark
     outside ``DETECTED`` moved to the template's own, read off the template fitted onto the
