@@ -217,3 +217,19 @@ def test_reference_on_ict_head(ict_dir, tmp_path):
     assert rbf["target"] == "mean" and rbf["mae_0.01mm"] < 0.5 * zero["mae_0.01mm"]
     jaw = next(r for r in res.semantic["reference"]["rows"] if r["target"] == "jawOpen")
     assert jaw["rise"] > 0.1 and jaw["top3"]
+
+
+def test_toporig_method_with_the_bundled_weights_needs_no_torch():
+    """The bundled residual is zero: eval's ``toporig`` runs the prior as ``rig`` does
+    (``model.bundled.PriorOnly``), and only ``toporig-paper`` loads a network."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from toporig_cli.eval.baselines import make_methods\n"
+            "(m, _) = make_methods(('toporig', 'zero'))\n"
+            "assert type(m.net).__name__ == 'PriorOnly', type(m.net)\n"
+            "assert 'torch' not in sys.modules, 'torch was imported'\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]

@@ -176,12 +176,11 @@ class TopoRigMethod(Method):
 
     def __init__(self, weights: Path | None = None, device: str = "cpu",
                  model: str = "toporig", correction: Path | None = None) -> None:
-        from toporig_cli.model.checkpoint import load_weights
+        from toporig_cli.model.bundled import load_rigger
         from toporig_cli.model.correction import load_correction
 
-        self.net, self.meta = load_weights(weights, device, model)
+        self.net, self.meta = load_rigger(weights, device, model)  # torch only for a network
         self.correction = load_correction(correction) if self.net.corrective else None
-        self.net.eval()
         self.weights = weights
         self.device = device
         self.name = "toporig" if model == "toporig" else "toporig-paper"
@@ -290,7 +289,7 @@ def make_methods(names: tuple[str, ...], weights: Path | None = None,
     ``weights`` and ``correction`` (``model.correction``) replace the bundled ones of
     ``toporig``."""
     from toporig_cli.errors import WeightsError
-    from toporig_cli.model.checkpoint import bundled_weights
+    from toporig_cli.model.bundled import bundled_weights
 
     ict = None
     if {"transfer", "rbf"} & set(names):
