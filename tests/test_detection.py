@@ -187,7 +187,8 @@ def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
     assert np.median(after) < np.median(err) - 0.15
     np.testing.assert_array_equal(points[DETECTED], det.landmarks.points[DETECTED])
     assert not moved[DETECTED].any() and moved.sum() >= 350
-    on = closest_on_surface(case.vertices, case.faces, points[moved])[2]
+    # k: a decimated head's long triangles can be far down the centroid order
+    on = closest_on_surface(case.vertices, case.faces, points[moved], k=64)[2]
     assert np.max(on) < 1e-6 * np.ptp(case.vertices)
     np.testing.assert_allclose(
         np.einsum("mj,mjc->mc", bary, case.vertices[case.faces[face]]), points[moved])
