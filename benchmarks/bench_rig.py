@@ -2,16 +2,19 @@
 
     python benchmarks/bench_rig.py [--model toporig|paper] [--weights W.safetensors]
                                    [--width 128] [--faces 100000] [--threads N]
-                                   [--out bench_rig.json]
+                                   [--repeat 5] [--out bench_rig.json]
 
 The head is the example identity (``examples/make_example.py``, seed 7: remeshed, warped ICT
 identity with eyeballs, never an ICT file) remeshed to ~``--faces`` triangles, cached under
 ``--work``. Each configuration runs in a fresh child process (load -> landmarks -> network ->
 gaze/mouth -> GLB export -> Khronos validator; the default model's ``prior`` stage is a row of
-its own), which reports its own peak RSS
+its own; weights load as ``toporig rig`` loads them, so the bundled zero residual runs without
+torch), which reports its own peak RSS
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``: torch allocations included, unlike tracemalloc).
 Without ``--weights`` the bundled weights of ``--model`` run; without those an untrained paper
-network of ``--width`` (the same cost as trained weights of that width). Targets (issue 6): <= 15 s, <= 4 GB.
+network of ``--width`` (the same cost as trained weights of that width). ``--repeat``: runs one
+after the other, the median's stages printed (this box's wall times vary by a third from one
+minute to the next). Targets (issue 6): <= 15 s, <= 4 GB.
 """
 
 from __future__ import annotations
@@ -24,26 +27,31 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
 t0 = time.perf_counter()
-import torch
-from toporig_cli.model.checkpoint import load_weights, save_weights
-from toporig_cli.model.network import NetworkConfig, TopoRigNet
 from toporig_cli.export.rig_run import rig_file
+from toporig_cli.model.bundled import load_rigger
 from toporig_cli.rig.pipeline import RigOptions
 args = json.loads(sys.argv[1])
-from toporig_cli.rig.predict import auto_threads
-torch.set_num_threads(args["threads"] or auto_threads())  # as `toporig rig` does
-t_import = time.perf_counter() - t0
-if args["weights"]:
-    net, meta = load_weights(Path(args["weights"]))
+if args["weights"]:  # as `toporig rig` loads them: a zero residual runs without torch
+    net, meta = load_rigger(Path(args["weights"]), "cpu", args["model"])
 else:
+    from toporig_cli.model.network import NetworkConfig, TopoRigNet
     w = args["width"]
     net, meta = TopoRigNet(NetworkConfig(width=w, global_width=w, cond_width=w)).eval(), {}
+threads = None
+if "torch" in sys.modules:
+    import torch
+    from toporig_cli.rig.predict import auto_threads
+    torch.set_num_threads(args["threads"] or auto_threads())  # as `toporig rig` does
+    threads = torch.get_num_threads()
+t_import = time.perf_counter() - t0
 run = rig_file(Path(args["head"]), Path(args["out"]), net, RigOptions(model=args["model"]), meta=meta,
                validate=args["validate"])
 ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -52,8 +60,8 @@ print(json.dumps({"timings": run.timings, "stage_cpu_s": run.info.get("cpu_s", {
                   "cpu_s": ru.ru_utime + ru.ru_stime,
                   "import_s": t_import, "peak_rss_bytes": peak,
                   "targets": run.targets, "faces": run.faces, "vertices": run.vertices,
-                  "width": net.cfg.width, "validator": run.validator,
-                  "torch_threads": torch.get_num_threads()}))
+                  "model": run.info.get("model", type(net).__name__),
+                  "validator": run.validator, "torch_threads": threads}))
 """
 
 
@@ -75,6 +83,9 @@ def main() -> None:
                     help="torch threads (0: as `toporig rig`, predict.auto_threads)")
     ap.add_argument("--no-validate", action="store_true")
     ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "toporig_bench")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs, one after the other (this box is noisy): the stages of the "
+                    "median run are printed, every run's total too")
     ap.add_argument("--out", type=Path, default=None, help="also write the results as JSON")
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
@@ -83,27 +94,36 @@ def main() -> None:
         make_head(head, a.faces)
     weights = a.weights
     if weights is None:
-        from toporig_cli.model.checkpoint import bundled_weights
+        from toporig_cli.model.bundled import bundled_weights
 
         weights = bundled_weights(a.model) if bundled_weights(a.model).is_file() else None
     args = {"head": str(head), "out": str(a.work / "rigged.glb"),
             "weights": str(weights) if weights else None, "width": a.width,
             "threads": a.threads, "validate": not a.no_validate, "model": a.model}
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
-    p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(args)], capture_output=True,
-                       text=True, env=env)
-    if p.returncode:
-        sys.exit(f"rig failed:\n{p.stderr[-3000:]}")
-    res = json.loads(p.stdout.strip().splitlines()[-1])
+    runs = []
+    for _ in range(max(1, a.repeat)):
+        p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(args)], capture_output=True,
+                           text=True, env=env)
+        if p.returncode:
+            sys.exit(f"rig failed:\n{p.stderr[-3000:]}")
+        runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    totals = [r["timings"]["total"] for r in runs]
+    res = sorted(runs, key=lambda r: r["timings"]["total"])[(len(runs) - 1) // 2]
     res["weights"] = args["weights"] or f"untrained width {a.width}"
+    res["runs_total_s"] = totals
     try:
         res["load_average"] = os.getloadavg()
     except OSError:
         pass
     t = res["timings"]
     print(f"head: {res['faces']} faces, {res['vertices']} vertices; weights: {res['weights']} "
-          f"(width {res['width']}); torch threads {res['torch_threads']}; "
+          f"({res['model']}); torch threads {res['torch_threads'] or '- (no torch)'}; "
           f"load average {res.get('load_average', ('?',))[0]:.1f}")
+    if len(runs) > 1:
+        print(f"  {len(runs)} runs: " + ", ".join(f"{x:.2f}" for x in totals)
+              + f" s; median {float(np.median(totals)):.2f}, best {min(totals):.2f} s "
+              "(the stages below are the median run's)")
     cpu = res.get("stage_cpu_s", {})
     print(f"  {'stage':13s} {'wall':>7s}   {'CPU':>7s}")
     for k, v in t.items():
