@@ -5,9 +5,9 @@ both cores of a small machine (measured on the 2-core box: about 22% off the who
 from __future__ import annotations
 
 import math
-from itertools import pairwise
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
+from itertools import pairwise
 from typing import TypeVar
 
 T = TypeVar("T")

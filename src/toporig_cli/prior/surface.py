@@ -145,7 +145,7 @@ class TriangleIndex:
         extra = np.where(penalized, normal_penalty, 0.0)
         # A centroid lies on its triangle, so the nearest one bounds the answer from above, and
         # a triangle no nearer than its centroid's distance less its radius cannot beat it:
-        # only the candidates that can win are solved (about a third of them).
+        # only the candidates that can win are solved (about half of them near a surface).
         bound = (centroid_dist + extra).min(axis=1, keepdims=True)
         lower = centroid_dist - self.radius[idx] + extra
         rows, cols = np.nonzero(lower <= bound + 1e-5 * (np.abs(bound) + self.radius[idx]))

@@ -123,7 +123,7 @@ def fit_mouth(parts: list[ExtraPrimitive], skin: Skin, poses: Sequence[JawPose],
         if shown is None:
             fallback = (back, scale, solid_at(c), 0)
             break
-        if shown == 0 or order.index(shown) > order.index(0):
+        if shown == 0 or order.index(shown) > order.index(0):  # neutral was tried: known
             neutral_shown[c] = shown == 0
         order.remove(shown)
         order.insert(0, shown)
