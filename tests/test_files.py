@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,3 +90,33 @@ def test_remove_unfinished_takes_temp_files_and_running_outputs(tmp_path):
             remove_unfinished()
             assert list(tmp_path.iterdir()) == []
     assert list(tmp_path.iterdir()) == []  # a writer that goes on fails, leaving nothing
+
+
+def test_a_signal_as_the_temp_file_appears_leaves_nothing(tmp_path, monkeypatch):
+    """The temp name is listed before the file exists, so a signal that lands the moment the
+    file is created (here: an interrupt raised right after ``os.open``) still removes it; and a
+    name someone else created meanwhile is never deleted."""
+    import toporig_cli.core.files as files
+
+    real_open = os.open
+    listed = []
+
+    def open_then_interrupt(path, flags, mode=0o777):
+        listed.append(Path(path) in files._LIVE_TEMPS)
+        os.close(real_open(path, flags, mode))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(files.os, "open", open_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_bytes(tmp_path / "out.glb", b"x")
+    assert listed == [True] and os.listdir(tmp_path) == []
+
+    def someone_else_made_it(path, flags, mode=0o777):
+        Path(path).write_bytes(b"theirs")
+        raise FileExistsError(path)
+
+    monkeypatch.setattr(files.os, "open", someone_else_made_it)
+    with pytest.raises(FileExistsError):
+        atomic_write_bytes(tmp_path / "out.glb", b"x")
+    (theirs,) = tmp_path.iterdir()
+    assert theirs.read_bytes() == b"theirs"

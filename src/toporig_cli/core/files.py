@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -48,20 +48,26 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise ExportError(f"{target}: output folder {folder} does not exist")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-    tmp = Path(tmp_name)
+    while True:  # the name is listed before the file exists: a signal cannot come between
+        tmp = folder / f".{target.name}.{secrets.token_hex(4)}.tmp"
+        if tmp not in _LIVE_TEMPS and not os.path.lexists(tmp):
+            break
     _LIVE_TEMPS.add(tmp)
+    mine = False
     try:
-        os.fchmod(fd, new_file_mode())  # mkstemp makes 0600; outputs are for others too
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        mine = True
+        os.fchmod(fd, new_file_mode())  # outputs are for others too
         os.close(fd)
         yield tmp
         os.chmod(tmp, new_file_mode())  # a library may have re-created it (safetensors: 0600)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    except BaseException as exc:
+        if mine or not isinstance(exc, FileExistsError):  # never another writer's file
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
         raise
     finally:
         _LIVE_TEMPS.discard(tmp)
