@@ -102,12 +102,6 @@ def _torch_threads(net, threads: int | None) -> None:
     torch.set_num_threads(max(1, threads) if threads is not None else auto_threads())
 
 
-def _resolve_device(device: str) -> str:
-    from toporig_cli.rig.predict import resolve_device
-
-    return resolve_device(device)
-
-
 def _init_worker(weights: str | None, device: str, threads: int, verbose: bool = False,
                  model: str = "toporig") -> None:
     worker_signals()
@@ -225,7 +219,11 @@ def rig_cli(
         limits = parse_gaze_max_deg(gaze_max_deg)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    dev = device if device == "cpu" else _resolve_device(device)  # cpu needs no torch
+    dev = device
+    if device != "cpu":  # cpu needs no torch (rig.predict imports it)
+        from toporig_cli.rig.predict import resolve_device
+
+        dev = resolve_device(device)
     if (output is None) == (out_dir is None):
         raise InputError("give exactly one of -o/--output (one input) or --out-dir (batch)")
     if output is not None and len(paths) > 1:
