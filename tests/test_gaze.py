@@ -12,6 +12,7 @@ from _ict_rig import (EYEBALL_NEG_X, EYEBALL_POS_X, ict_delta, ict_detected_land
 
 from toporig_cli.controls import GAZE
 from toporig_cli.core.asset import Asset, Primitive
+from toporig_cli.core.geometry import fit_sphere
 from toporig_cli.core.weld import weld
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.rig.eyes import find_eyes
@@ -19,7 +20,7 @@ from toporig_cli.rig.gaze import (DEFAULT_GAZE_MAX_DEG, eye_gaze_targets, gaze_t
                                   parse_gaze_max_deg)
 from toporig_cli.rig.lid_follow import ICT_EYELOOK_DEG, lid_follow_targets, lid_penetration
 from toporig_cli.rig.shapes import uv_sphere
-from toporig_cli.rig.spheres import fit_sphere, gaze_rotation, rotation_between
+from toporig_cli.rig.spheres import gaze_rotation, rotation_between
 
 UP = np.array([0.0, 1.0, 0.0])
 FWD = np.array([0.0, 0.0, 1.0])

@@ -16,6 +16,7 @@ from _ict_rig import EYEBALL_NEG_X, EYEBALL_POS_X, ict_delta, ict_landmarks, ict
 
 from toporig_cli.controls import GAZE
 from toporig_cli.core.asset import Asset, Primitive
+from toporig_cli.core.geometry import fit_sphere
 from toporig_cli.core.weld import WeldedMesh, weld
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet, evaluate_anchors
@@ -27,7 +28,6 @@ from toporig_cli.rig.gaze import eye_gaze_targets
 from toporig_cli.rig.mouth import JAW_CONTROLS
 from toporig_cli.rig.preview import neutral_difference
 from toporig_cli.rig.procedural_mouth import build_inner_mouth, head_axes, mouth_frame
-from toporig_cli.rig.spheres import fit_sphere
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "head.glb"
 SKIN_END, MOUTH_SOCKET_END, EYE_SOCKET_END = 11248, 13294, 14062  # ICT's part ranges

@@ -1,4 +1,5 @@
-"""Pure mesh geometry on welded triangle meshes: normals, edges, adjacency, normalization.
+"""Pure mesh geometry on welded triangle meshes: normals, edges, adjacency, normalization, and
+the sphere fit of an eyeball.
 
 Dimension letters: V vertices, F triangles, E undirected edges.
 """
@@ -93,3 +94,30 @@ def k_ring(faces: np.ndarray, num_vertices: int, seeds: np.ndarray, hops: int,
     for _ in range(hops):
         mask = mask | (a @ mask)
     return mask
+
+
+def fit_sphere(points: np.ndarray, trim: float = 0.15, iterations: int = 2
+               ) -> tuple[np.ndarray, float, float]:
+    """Least-squares sphere through (n, 3) points, then refit on the ``1 - trim`` best points.
+
+    The algebraic fit |x|^2 = 2 c.x + (r^2 - |c|^2) is linear; trimming drops bulges (a cornea)
+    and stray vertices. Returns centre (3,), radius and the RMS of |x - c| - r over the points
+    kept in the last round.
+    """
+    pts = np.asarray(points, float)
+    if len(pts) < 4:
+        raise ValueError(f"a sphere needs at least 4 points, got {len(pts)}")
+    keep = np.ones(len(pts), bool)
+    for it in range(iterations + 1):
+        p = pts[keep]
+        a = np.c_[2 * p, np.ones(len(p))]
+        sol, *_ = np.linalg.lstsq(a, (p ** 2).sum(1), rcond=None)
+        center = sol[:3]
+        radius = float(np.sqrt(max(sol[3] + center @ center, 0.0)))
+        res = np.abs(np.linalg.norm(pts - center, axis=1) - radius)
+        if it < iterations and trim > 0:
+            keep = res <= np.quantile(res, 1.0 - trim)
+            if keep.sum() < 4:
+                break
+    rms = float(np.sqrt(np.mean(res[keep] ** 2)))
+    return center, radius, rms

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from toporig_cli.core.geometry import fit_sphere
 from toporig_cli.core.weld import WeldedMesh
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.schema import LandmarkSet
@@ -32,7 +33,6 @@ from toporig_cli.rig.eyeball import (EYEBALL_RADIUS_PER_EYE_WIDTH, EYEBALL_RADIU
                                      eye_holes, fit_backing, fit_eyeball,
                                      socket_opening)
 from toporig_cli.rig.procedural_mouth import ExtraPrimitive, head_axes
-from toporig_cli.rig.spheres import fit_sphere
 
 EYE_LANDMARKS: tuple[dict[str, tuple[int, ...]], ...] = (
     {"iris": (468,), "ring": (469, 470, 471, 472), "corners": (33, 133), "lids": (159, 145)},
