@@ -115,6 +115,25 @@ def test_cartoon_finds_or_fails_in_one_line(maker):
         assert frame < 30.0 and det.landmarks.valid.sum() >= 300
 
 
+def test_big_eyes_are_detected_in_human_proportions(maker, monkeypatch):
+    """``landmarks.eye_scale``: a caricature with eyes 1.5x a person's is detected again with
+    its eye regions shrunk, and sits a millimetre nearer the answer (10k faces: 3.63 -> 2.58 mm
+    median); its landmarks stay on the input's own surface."""
+    import toporig_cli.landmarks.pipeline as pipeline
+    from toporig_cli.prior.surface import closest_on_surface
+
+    case = _small(maker.make("caricature", IDENTITY, np.random.default_rng([IDENTITY, 2]), 2))
+    det, _, err, _ = _detect(case)
+    assert any(line.startswith("eyeballs 1.") for line in det.tried), det.tried
+    found = det.landmarks.points[det.landmarks.valid]
+    on = closest_on_surface(case.vertices, case.faces, found, k=64)[2]
+    assert np.max(on) < 1e-6 * np.ptp(case.vertices)
+    monkeypatch.setattr(pipeline, "human_eyed", lambda *args: None)
+    _, _, plain, _ = _detect(case)
+    print(f"{case.name}: median {np.median(plain):.2f} -> {np.median(err):.2f} mm")
+    assert np.median(err) < np.median(plain) - 0.5
+
+
 # --- no face ------------------------------------------------------------------------------
 
 def _write_obj(path: Path, v: np.ndarray, f: np.ndarray) -> Path:

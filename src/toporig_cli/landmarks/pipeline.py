@@ -17,6 +17,8 @@
 5. Checks: at least ``MIN_FOUND`` landmarks, and a template fit residual under
    ``orient.MAX_RESIDUAL``; otherwise a LandmarkError of one short line (what failed, what to
    do); the views tried go to the debug log and ride on the error (``details``, ``views``).
+6. Big eyes (``eye_scale``): a head whose eyeballs are far bigger than a person's is detected
+   again, stages 2-5 in the frame found, with its eye regions shrunk to human proportions.
 
 Head height is the mesh's extent along ``up`` (the whole mesh, neck and shoulders included), in
 the input's units.
@@ -25,13 +27,14 @@ the input's units.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from toporig_cli.errors import LandmarkError
 from toporig_cli.landmarks.detect import FaceDetector, shared_detector, template_landmarks
+from toporig_cli.landmarks.eye_scale import HUMAN_EYES, human_eyed
 from toporig_cli.landmarks.lift import Lift, combine_views, lift_pixels, side_eligibility
 from toporig_cli.landmarks.fit import score_landmarks
 from toporig_cli.landmarks.orient import (MAX_RESIDUAL, SMALL_FACE_CROPS, detect_cropped,
@@ -183,7 +186,43 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
                           side_yaws: tuple[float, ...] = SIDE_YAWS,
                           front_size: int = FRONT_SIZE,
                           side_size: int = SIDE_SIZE) -> LandmarkDetection:
-    """``detect_landmarks`` returning the frontal render and 2D detections too."""
+    """``detect_landmarks`` returning the frontal render and 2D detections too.
+
+    A head with big eyeballs is detected once more in the frame found, with its eye regions
+    shrunk to human proportions (``eye_scale``); its landmarks keep their triangles and
+    barycentrics, so they sit on the same spots of the input's surface, and the frontal render
+    is of that shape."""
+    options = dict(vertex_colors=vertex_colors, uv=uv, texture=texture, detector=detector,
+                   side_yaws=side_yaws, front_size=front_size, side_size=side_size)
+    det = _detect_once(vertices, faces, up=up, forward=forward, **options)
+    shrunk = human_eyed(det.target.vertices, det.target.faces, det.landmarks.points)
+    if shrunk is None:
+        return det
+    lm = det.landmarks
+    try:
+        again = _detect_once(shrunk[0], faces, up=lm.up, forward=lm.forward, **options)
+    except LandmarkError:
+        det.tried.append(f"eyeballs {shrunk[1].ratio / HUMAN_EYES:.2f}x human size: no face "
+                         "with the eye regions shrunk; kept the first detection")
+        return det
+    found = again.landmarks.valid
+    points = np.full_like(lm.points, np.nan)
+    points[found] = np.einsum("lj,ljc->lc", again.landmarks.bary[found],
+                              det.target.vertices[det.target.faces[again.landmarks.face[found]]])
+    tried = det.tried + [f"eyeballs {shrunk[1].ratio / HUMAN_EYES:.2f}x human size: detected "
+                         "again with the eye regions shrunk to human proportions"]
+    return replace(again, landmarks=replace(again.landmarks, points=points,
+                                            head_height=lm.head_height),
+                   tried=tried + again.tried[1:], views=det.views + again.views,
+                   target=det.target)
+
+
+def _detect_once(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray | None,
+                 forward: np.ndarray | None, vertex_colors: np.ndarray | None,
+                 uv: np.ndarray | None, texture: np.ndarray | None,
+                 detector: FaceDetector | None, side_yaws: tuple[float, ...],
+                 front_size: int, side_size: int) -> LandmarkDetection:
+    """The stages of the module docstring on one shape of the head."""
     target = RayTarget(vertices, faces, smooth=True)
     det = detector or shared_detector()
     shading = dict(vertex_colors=vertex_colors, uv=uv, texture=texture)

@@ -15,6 +15,10 @@ Measured (``benchmarks/results/landmark_registration``), median error against th
 suite's carried answer, 4 cases per class: axis-aligned 1.81 -> 1.49 mm, decimated 2.66 ->
 1.95, caricature 2.83 -> 2.42, turned low-poly caricatures 3.61 -> 3.01. A second and third
 round gained 0.1-0.3 mm more, for one more registration each.
+
+A head with big eyeballs is fitted in the shape it was detected in, its eye regions shrunk to
+human proportions (``landmarks.eye_scale``), and the moved landmarks are read back on its own
+surface (``_fitting_shape``).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
+from toporig_cli.landmarks.eye_scale import human_eyed
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.prior.expressions import PriorConfig, fit_to_head
 from toporig_cli.prior.register import RegisterConfig
@@ -65,19 +70,38 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     faces = np.asarray(faces, np.int64)
     verts = np.asarray(vertices, np.float64)
     points = np.array(points, np.float64)
-    fit = fit_to_head(verts, faces, points, tmpl, config)
+    shape, at = _fitting_shape(verts, faces, points)
+    fit = fit_to_head(shape, faces, at, tmpl, config)
     fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
     move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
     move[DETECTED[DETECTED < len(move)]] = False
     face, bary = np.zeros(len(points), np.int64), np.zeros((len(points), 3))
-    face[move], bary[move], _, _ = closest_on_surface(verts, faces, fitted[move])
-    lashed = on_lash_cards(verts, faces, points, fit.head_group) & ~move
+    face[move], bary[move], _, _ = closest_on_surface(shape, faces, fitted[move])
+    lashed = on_lash_cards(shape, faces, at, fit.head_group) & ~move
     if lashed.any():
         face[lashed], bary[lashed], _, _ = closest_on_surface(
-            verts, faces, points[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
+            shape, faces, at[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
     move |= lashed
     points[move] = np.einsum("mj,mjc->mc", bary[move], verts[faces[face[move]]])
     return points, move, face[move], bary[move]
+
+
+def _fitting_shape(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The head shape the template is fitted onto and the landmarks on it: a big-eyed head
+    with its eye regions shrunk to human proportions (``landmarks.eye_scale``, as it was
+    detected), the landmarks carried along by their triangle and barycentrics; any other
+    head as it is. Measured on the same detections of 8 eye-bulge cases of the detection
+    suite (4 identities, caricature and low-poly caricature turned): fitted in the given shape,
+    median 2.51 mm; in the shrunk one 2.19, better on each of the 8."""
+    shrunk = human_eyed(vertices, faces, points)
+    if shrunk is None:
+        return vertices, points
+    found = np.isfinite(points).all(1)
+    face, bary, _, _ = closest_on_surface(vertices, faces, points[found])
+    at = np.full_like(points, np.nan)
+    at[found] = np.einsum("mj,mjc->mc", bary, shrunk[0][faces[face]])
+    return shrunk[0], at
 
 
 def on_lash_cards(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
