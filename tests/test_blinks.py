@@ -53,13 +53,15 @@ def _blink_lengths(path: Path) -> tuple[float, float]:
 
 
 def test_wide_cartoon_eyes_get_longer_blinks_and_the_example_head_about_its_own() -> None:
-    """The cartoon's lid gap is 1.4x the template's: its carried blinks left 0.5-0.6 cm open
-    and are lengthened about 2x; examples/head.glb's eyes open as the template's: not at all."""
+    """The cartoon's lids open wider than the template's: its carried blinks would leave the
+    eyes open and are lengthened 1.5-1.6x (about 2x before its eye contours were detected with
+    the eyes shrunk to human size, ``landmarks.eye_scale``); examples/head.glb's eyes open as
+    the template's: not at all."""
     pytest.importorskip("mediapipe")
     cartoon = _blink_lengths(EXAMPLES / "cartoon.glb")
     head = _blink_lengths(EXAMPLES / "head.glb")
     print("cartoon", cartoon, "head", head)
-    assert min(cartoon) > 1.6
+    assert min(cartoon) > 1.4
     assert np.allclose(head, 1.0)
 
 
