@@ -199,21 +199,21 @@ def detect_landmarks_full(vertices: np.ndarray, faces: np.ndarray, *,
     if shrunk is None:
         return det
     lm = det.landmarks
+    size = f"eyeballs {shrunk[1].ratio / HUMAN_EYES:.2f}x human size"
     try:
         again = _detect_once(shrunk[0], faces, up=lm.up, forward=lm.forward, **options)
     except LandmarkError:
-        det.tried.append(f"eyeballs {shrunk[1].ratio / HUMAN_EYES:.2f}x human size: no face "
-                         "with the eye regions shrunk; kept the first detection")
+        det.tried.append(f"{size}: no face with the eye regions shrunk; kept the first one")
         return det
     found = again.landmarks.valid
     points = np.full_like(lm.points, np.nan)
     points[found] = np.einsum("lj,ljc->lc", again.landmarks.bary[found],
                               det.target.vertices[det.target.faces[again.landmarks.face[found]]])
-    tried = det.tried + [f"eyeballs {shrunk[1].ratio / HUMAN_EYES:.2f}x human size: detected "
-                         "again with the eye regions shrunk to human proportions"]
+    tried = [*det.tried, f"{size}: detected again with the eye regions shrunk to human size",
+             *again.tried[1:]]
     return replace(again, landmarks=replace(again.landmarks, points=points,
                                             head_height=lm.head_height),
-                   tried=tried + again.tried[1:], views=det.views + again.views,
+                   tried=tried, views=det.views + again.views,
                    target=det.target)
 
 
