@@ -88,8 +88,9 @@ def find_eyeballs(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
             pts = verts[comp == k]
             c, r, rms = fit_sphere(pts)
             off = np.linalg.norm(c - center)
-            if rms <= SPHERE_RMS * r and r <= 1.5 * width and _thickness(pts) >= BALL_DEPTH * r \
-                    and off <= 1.5 * width and off < np.linalg.norm(c - other) \
+            ball = 0 < r <= 1.5 * width and rms <= SPHERE_RMS * r \
+                and _thickness(pts) >= BALL_DEPTH * r
+            if ball and off <= 1.5 * width and off < np.linalg.norm(c - other) \
                     and (best is None or r > best[1]):
                 best = (c, r)
         if best is None:
