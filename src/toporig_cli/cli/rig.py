@@ -350,8 +350,12 @@ def _pool_run(todo: list[tuple], jobs: int, init: tuple) -> list[dict]:
 
 
 def _stop_pool(pool) -> None:
-    """Cancel queued jobs, SIGTERM every worker, and SIGKILL those still alive after 10 s."""
+    """Cancel queued jobs, SIGTERM every worker, and SIGKILL those still alive after 10 s.
+    Then wait for the pool's manager thread to see them gone and close its wakeup pipe: if it
+    is still closing when the interpreter exits, CPython 3.11's exit hook can write to that
+    pipe and print "OSError: [Errno 9] Bad file descriptor" after our last line."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         if proc.is_alive():
@@ -361,6 +365,8 @@ def _stop_pool(pool) -> None:
         if proc.is_alive():
             proc.kill()
             proc.join(5)
+    if manager is not None:
+        manager.join(10)
 
 
 def summary_table(results: list[dict], width: int):
