@@ -211,3 +211,24 @@ def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
     assert np.max(on) < 1e-6 * np.ptp(case.vertices)
     np.testing.assert_allclose(
         np.einsum("mj,mjc->mc", bary, case.vertices[case.faces[face]]), points[moved])
+
+
+def test_each_refinement_round_starts_from_the_one_before(axis_aligned):
+    """``refine_points(rounds=2)`` is one round run on the landmarks one round gave, and the
+    default rounds sit no further from the answer than a single one."""
+    from toporig_cli.prior.refine import REFINE_ROUNDS, refine_points
+
+    case, (det, _, _, _) = axis_aligned
+    v, f, detected = case.vertices, case.faces, det.landmarks.points
+    once = refine_points(v, f, detected, rounds=1)[0]
+    np.testing.assert_allclose(refine_points(v, f, detected, rounds=2)[0],
+                               refine_points(v, f, once, rounds=1)[0], atol=1e-9)
+    truth = case.to_ict(case.truth)
+    ok = np.isfinite(once).all(1) & np.isfinite(truth).all(1)
+
+    def median_mm(points):
+        return np.median(np.linalg.norm(case.to_ict(points)[ok] - truth[ok], axis=1)) * MM
+
+    default = refine_points(v, f, detected)[0]
+    print(f"1 round {median_mm(once):.2f} mm, {REFINE_ROUNDS} rounds {median_mm(default):.2f}")
+    assert REFINE_ROUNDS > 1 and median_mm(default) < median_mm(once) - 0.03

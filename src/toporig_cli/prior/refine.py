@@ -13,8 +13,8 @@ the rig tore more targets with them.
 
 Measured (``benchmarks/results/landmark_registration``), median error against the detection
 suite's carried answer, 4 cases per class: axis-aligned 1.81 -> 1.49 mm, decimated 2.66 ->
-1.95, caricature 2.83 -> 2.42, turned low-poly caricatures 3.61 -> 3.01. A second and third
-round gained 0.1-0.3 mm more, for one more registration each.
+1.95, caricature 2.83 -> 2.42, turned low-poly caricatures 3.61 -> 3.01. The fit is run
+``REFINE_ROUNDS`` times, each from the landmarks the one before moved.
 
 A head with big eyeballs is fitted in the shape it was detected in, its eye regions shrunk to
 human proportions (``landmarks.eye_scale``), and the moved landmarks are read back on its own
@@ -56,32 +56,44 @@ left to it: on the test split, ICT topology 0.09368 -> 0.09389 mm MAE and remesh
 0.07772 (``benchmarks/results/speed``, session 19); the detection suite's medians rose
 0.00-0.03 mm, 0.06 on the turned low-poly caricatures
 (``benchmarks/results/detection_suite_session19_refine2_compare.md``)."""
+REFINE_ROUNDS = 3
+"""Fits per refinement. Each one after the first starts from the landmarks the one before read
+off the template, so the detector's own brows, oval, nose and cheeks weigh less each round and
+the surface more. Detection suite, 12 cases per class, median of the per-head median errors,
+1 / 2 / 3 rounds: axis-aligned 1.31 / 1.21 / 1.16 mm, turned low-poly caricatures 2.45 / 2.21 /
+2.11 (``benchmarks/results/detection_suite_session21*``)."""
 
 
 def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
-                  template: Template | None = None, config: PriorConfig = REFINE_CONFIG
+                  template: Template | None = None, config: PriorConfig = REFINE_CONFIG,
+                  rounds: int = REFINE_ROUNDS
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(L, 3) ``points`` (MediaPipe-478 on the surface, NaN where missing) with every landmark
     outside ``DETECTED`` moved to the template's own, read off the template fitted onto the
     head (align, warp, register) and dropped onto its surface by closest point; a contour on a
-    lash card (``on_lash_cards``) goes to the nearest skin. Returns the points, and the moved
+    lash card (``on_lash_cards``) goes to the nearest skin. Each of ``rounds`` fits starts from
+    the landmarks the one before moved (``REFINE_ROUNDS``). Returns the points, and the moved
     ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
     tmpl = template if template is not None else bundled_template()
     faces = np.asarray(faces, np.int64)
     verts = np.asarray(vertices, np.float64)
     points = np.array(points, np.float64)
     shape, at = _fitting_shape(verts, faces, points)
-    fit = fit_to_head(shape, faces, at, tmpl, config)
-    fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
-    move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
-    move[DETECTED[DETECTED < len(move)]] = False
     face, bary = np.zeros(len(points), np.int64), np.zeros((len(points), 3))
-    face[move], bary[move], _, _ = closest_on_surface(shape, faces, fitted[move])
-    lashed = on_lash_cards(shape, faces, at, fit.head_group) & ~move
-    if lashed.any():
-        face[lashed], bary[lashed], _, _ = closest_on_surface(
-            shape, faces, at[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
-    move |= lashed
+    move = np.zeros(len(points), bool)
+    for _ in range(max(rounds, 1)):
+        fit = fit_to_head(shape, faces, at, tmpl, config)
+        fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
+        move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
+        move[DETECTED[DETECTED < len(move)]] = False
+        face[move], bary[move], _, _ = closest_on_surface(shape, faces, fitted[move])
+        lashed = on_lash_cards(shape, faces, at, fit.head_group) & ~move
+        if lashed.any():
+            face[lashed], bary[lashed], _, _ = closest_on_surface(
+                shape, faces, at[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
+        move |= lashed
+        at = at.copy()
+        at[move] = np.einsum("mj,mjc->mc", bary[move], shape[faces[face[move]]])
     points[move] = np.einsum("mj,mjc->mc", bary[move], verts[faces[face[move]]])
     return points, move, face[move], bary[move]
 
