@@ -215,7 +215,7 @@ def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
 
 def test_each_refinement_round_starts_from_the_one_before(axis_aligned):
     """``refine_points(rounds=2)`` is one round run on the landmarks one round gave, and the
-    default rounds sit no further from the answer than a single one."""
+    default rounds sit closer to the answer than a single one."""
     from toporig_cli.prior.refine import REFINE_ROUNDS, refine_points
 
     case, (det, _, _, _) = axis_aligned

@@ -72,16 +72,17 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     outside ``DETECTED`` moved to the template's own, read off the template fitted onto the
     head (align, warp, register) and dropped onto its surface by closest point; a contour on a
     lash card (``on_lash_cards``) goes to the nearest skin. Each of ``rounds`` fits starts from
-    the landmarks the one before moved (``REFINE_ROUNDS``). Returns the points, and the moved
+    the landmarks the one before moved (``REFINE_ROUNDS``; 0 leaves them as given). Returns the points, and the moved
     ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
     tmpl = template if template is not None else bundled_template()
     faces = np.asarray(faces, np.int64)
     verts = np.asarray(vertices, np.float64)
     points = np.array(points, np.float64)
     shape, at = _fitting_shape(verts, faces, points)
+    at = at.copy()  # may be ``points`` itself, which must keep the detected positions
     face, bary = np.zeros(len(points), np.int64), np.zeros((len(points), 3))
     move = np.zeros(len(points), bool)
-    for _ in range(max(rounds, 1)):
+    for _ in range(rounds):
         fit = fit_to_head(shape, faces, at, tmpl, config)
         fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
         move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
@@ -92,7 +93,6 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
             face[lashed], bary[lashed], _, _ = closest_on_surface(
                 shape, faces, at[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
         move |= lashed
-        at = at.copy()
         at[move] = np.einsum("mj,mjc->mc", bary[move], shape[faces[face[move]]])
     points[move] = np.einsum("mj,mjc->mc", bary[move], verts[faces[face[move]]])
     return points, move, face[move], bary[move]
