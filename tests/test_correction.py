@@ -106,17 +106,30 @@ def test_correction_file_roundtrip_and_rejects_other_files(tmp_path: Path) -> No
         load_correction(tmp_path / "bad.safetensors")
 
 
-def test_train_correction_cli_writes_a_loadable_correction(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def one_build(tmp_path_factory) -> tuple[Path, Path]:
+    """A tiny build (4 identities) and `toporig train --model correction` on it, once per
+    module: (data, run folder)."""
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+
+    root = tmp_path_factory.mktemp("correction")
+    data = write_synthetic_dataset(root / "data", identities=4)
+    run = root / "run"
+    res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
+                                   "correction"])
+    assert res.exit_code == 0, res.output
+    return data, run
+
+
+def test_train_correction_cli_writes_a_loadable_correction(one_build) -> None:
     """`toporig train --model correction` on a tiny build: one prior per training sample."""
     from typer.testing import CliRunner
 
     from toporig_cli.cli.app import app
 
-    data = write_synthetic_dataset(tmp_path / "data", identities=4)
-    run = tmp_path / "run"
-    res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
-                                   "correction"])
-    assert res.exit_code == 0, res.output
+    data, run = one_build
     assert not (run / "selection.json").exists()
     corr = load_correction(run / "prior_correction.safetensors")
     assert corr.meta["samples"] == 4  # 2 training identities x 2 streams
@@ -133,30 +146,28 @@ def test_train_correction_cli_writes_a_loadable_correction(tmp_path: Path) -> No
     np.testing.assert_allclose(parallel.deltas, corr.deltas, atol=2e-3 * np.abs(corr.deltas).max())
 
 
-def test_train_correction_adds_up_several_builds(tmp_path: Path) -> None:
+def test_train_correction_adds_up_several_builds(one_build, tmp_path: Path) -> None:
     """Repeated --data: the samples of every build count once; one build's fit differs; the
     network models refuse more than one folder in one line."""
     from typer.testing import CliRunner
 
     from toporig_cli.cli.app import app
 
-    one = write_synthetic_dataset(tmp_path / "one", identities=4, seed=0)
+    one, alone_run = one_build
     two = write_synthetic_dataset(tmp_path / "two", identities=5, seed=1)
     res = CliRunner().invoke(app, ["train", "--data", str(one), "--data", str(two), "--out",
                                    str(tmp_path / "run"), "--model", "correction", "--jobs", "2"])
     assert res.exit_code == 0, res.output
     both = load_correction(tmp_path / "run" / "prior_correction.safetensors")
     assert both.meta["samples"] == 2 * (2 + 3) and both.meta["identities"] == 5
-    res = CliRunner().invoke(app, ["train", "--data", str(one), "--out", str(tmp_path / "r1"),
-                                   "--model", "correction"])
-    alone = load_correction(tmp_path / "r1" / "prior_correction.safetensors")
+    alone = load_correction(alone_run / "prior_correction.safetensors")
     assert not np.allclose(alone.deltas, both.deltas)
     res = CliRunner().invoke(app, ["train", "--data", str(one), "--data", str(two), "--out",
                                    str(tmp_path / "r2")])
     assert isinstance(res.exception, InputError) and "only --model correction" in str(res.exception)
 
 
-def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> None:
+def test_train_correction_keeps_its_sums_for_another_shrink(one_build, tmp_path: Path) -> None:
     """The sums beside the correction finish again with another --shrink, no pass over the
     heads: the same shrink gives the same correction, a larger one a smaller correction."""
     from typer.testing import CliRunner
@@ -164,12 +175,9 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
     from toporig_cli.cli.app import app
     from toporig_cli.model.correction import SHRINK, SUMS_FILE
 
-    data = write_synthetic_dataset(tmp_path / "data", identities=4)
-    res = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(tmp_path / "a"),
-                                   "--model", "correction"])
-    assert res.exit_code == 0, res.output
-    first = load_correction(tmp_path / "a" / "prior_correction.safetensors")
-    sums = tmp_path / "a" / SUMS_FILE
+    data, run = one_build
+    first = load_correction(run / "prior_correction.safetensors")
+    sums = run / SUMS_FILE
     for shrink, out in ((SHRINK, "b"), (10 * SHRINK, "c")):
         res = CliRunner().invoke(app, ["train", "--sums", str(sums), "--shrink", str(shrink),
                                        "--out", str(tmp_path / out), "--model", "correction"])
@@ -192,7 +200,7 @@ def test_train_correction_keeps_its_sums_for_another_shrink(tmp_path: Path) -> N
     assert isinstance(res.exception, InputError) and "same identities" in str(res.exception)
     assert not (tmp_path / "g").exists()
     (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 40)
-    for bad in (tmp_path / "bad.safetensors", tmp_path / "a" / "prior_correction.safetensors"):
+    for bad in (tmp_path / "bad.safetensors", run / "prior_correction.safetensors"):
         res = CliRunner().invoke(app, ["train", "--sums", str(bad), "--out", str(tmp_path / "e"),
                                        "--model", "correction"])
         assert isinstance(res.exception, WeightsError) and "\n" not in str(res.exception)

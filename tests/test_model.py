@@ -133,7 +133,7 @@ def test_tiny_overfit_reduces_vertex_loss_tenfold(tmp_path: Path) -> None:
     from toporig_cli.train.loop import TrainConfig, load_split, mesh_step_loss
 
     data = write_synthetic_dataset(tmp_path / "data", identities=3)
-    cfg = TrainConfig(data=data, out=tmp_path / "run")
+    cfg = TrainConfig(data=data, out=tmp_path / "run", model="paper")  # no prior to compute
     mesh = load_split(cfg, DataDir(data), "train")[0]
     torch.manual_seed(0)
     net = TopoRigNet(NetworkConfig(width=32, global_width=32, cond_width=32, dropout=0.0))
@@ -162,14 +162,16 @@ def test_train_command_writes_weights_and_resumes(tmp_path: Path) -> None:
 
     data = write_synthetic_dataset(tmp_path / "data", identities=4)
     run = tmp_path / "run"
-    args = ["train", "--data", str(data), "--out", str(run), "--epochs", "2", "--width", "16"]
+    # the paper's network: no prior to compute (test_prior trains the default --model toporig)
+    args = ["train", "--data", str(data), "--out", str(run), "--model", "paper", "--epochs", "2",
+            "--width", "16"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     net, meta = load_weights(run / "best.safetensors")
     assert meta["val"]["all"]["zero"]["pairs"] > 0 and len(meta["controls"]) == 45
     state = json.loads((run / "state.json").read_text())
     assert state["step"] == 8  # 2 identities x 2 streams, 2 epochs
-    result = CliRunner().invoke(app, [*args[:5], "--epochs", "3", "--width", "16", "--resume"])
+    result = CliRunner().invoke(app, [*args[:7], "--epochs", "3", "--width", "16", "--resume"])
     assert result.exit_code == 0, result.output
     assert json.loads((run / "state.json").read_text())["step"] == 12
 
@@ -189,8 +191,8 @@ def test_ddp_two_gloo_processes_on_cpu(tmp_path: Path) -> None:
         port = s.getsockname()[1]
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
            "--master-addr", "127.0.0.1", "--master-port", str(port), toporig, "train",
-           "--data", str(data), "--out", str(tmp_path / "run"), "--epochs", "2", "--width", "16",
-           "--threads", "1"]
+           "--data", str(data), "--out", str(tmp_path / "run"), "--model", "paper", "--epochs", "2",
+           "--width", "16", "--threads", "1"]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr[-2000:]
     state = json.loads((tmp_path / "run" / "state.json").read_text())
