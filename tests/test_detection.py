@@ -188,8 +188,9 @@ def test_no_face_is_one_line_exit_3(tmp_path, shape):
 @pytest.mark.parametrize("cls", ["axis-aligned", "decimated"])
 def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
     """``prior.refine``: the landmarks read off the template fitted onto the head beat the
-    detector's on a plain and on a decimated head; the lip and eye contours and the irises stay
-    as detected; every moved landmark lies on the head's surface."""
+    detector's on a plain and on a decimated head; the irises stay as detected; every moved
+    landmark lies on the head's surface."""
+    from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
     from toporig_cli.prior.refine import DETECTED, refine_points
     from toporig_cli.prior.surface import closest_on_surface
 
@@ -205,7 +206,8 @@ def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
     print(f"{case.name}: median {np.median(err):.2f} -> {np.median(after):.2f} mm")
     assert np.median(after) < np.median(err) - 0.15
     np.testing.assert_array_equal(points[DETECTED], det.landmarks.points[DETECTED])
-    assert not moved[DETECTED].any() and moved.sum() >= 350
+    assert not moved[DETECTED].any() and moved.sum() >= 440
+    assert moved[LEFT_EYE_RING].all() and moved[RIGHT_EYE_RING].all()
     # k: a decimated head's long triangles can be far down the centroid order
     on = closest_on_surface(case.vertices, case.faces, points[moved], k=64)[2]
     assert np.max(on) < 1e-6 * np.ptp(case.vertices)
@@ -214,15 +216,19 @@ def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
 
 
 def test_each_refinement_round_starts_from_the_one_before(axis_aligned):
-    """``refine_points(rounds=2)`` is one round run on the landmarks one round gave, and the
-    default rounds sit closer to the answer than a single one."""
-    from toporig_cli.prior.refine import REFINE_ROUNDS, refine_points
+    """``refine_points(rounds=2)`` is one round run on the landmarks one round gave (but for
+    the lip contours, which go halfway to the detector's own in every round), and the default
+    rounds sit closer to the answer than a single one."""
+    from toporig_cli.prior.refine import LIP_CONTOURS, REFINE_ROUNDS, refine_points
 
     case, (det, _, _, _) = axis_aligned
     v, f, detected = case.vertices, case.faces, det.landmarks.points
     once = refine_points(v, f, detected, rounds=1)[0]
-    np.testing.assert_allclose(refine_points(v, f, detected, rounds=2)[0],
-                               refine_points(v, f, once, rounds=1)[0], atol=1e-9)
+    twice = refine_points(v, f, detected, rounds=2)[0]
+    again = refine_points(v, f, once, rounds=1)[0]
+    lips = np.isin(np.arange(len(detected)), LIP_CONTOURS)
+    np.testing.assert_allclose(twice[~lips], again[~lips], atol=1e-9)
+    assert np.isfinite(twice[lips]).all() and not np.allclose(twice[lips], again[lips])
     truth = case.to_ict(case.truth)
     ok = np.isfinite(once).all(1) & np.isfinite(truth).all(1)
 

@@ -95,16 +95,19 @@ def test_template_lashes_follow_the_registered_lid() -> None:
     np.testing.assert_array_equal(out[:len(skin_v)], after[:len(skin_v)])
 
 
-def test_a_contour_on_a_lash_card_is_found() -> None:
-    """``prior.refine.on_lash_cards``: a landmark lifted onto a lash card is flagged (the
-    refinement drops it onto the lid), one on the skin or missing is not."""
-    from toporig_cli.prior.refine import on_lash_cards
+def test_moved_landmarks_stay_off_the_lash_cards() -> None:
+    """``prior.refine.landmark_surface``: a landmark the fit puts on a lash card is dropped onto
+    the skin behind it; without lash cards every face is allowed."""
+    from toporig_cli.prior.refine import landmark_surface
+    from toporig_cli.prior.surface import closest_on_surface
 
     skin_v, skin_f = grid(5, 5, -1.0, 1.0, -1.0, 1.0)
     cv, cf = card(5, -0.5, 0.5, np.linspace(0.1, 0.5, 3))
     v = np.r_[skin_v, cv]
     f = np.r_[skin_f, cf + len(skin_v)]
     group = np.r_[np.zeros(len(skin_v), np.int64), np.full(len(cv), LASHES)]
-    points = np.array([[0.0, 0.0, 0.3], [0.3, 0.4, 0.0], [np.nan, np.nan, np.nan]])
-    assert on_lash_cards(v, f, points, group).tolist() == [True, False, False]
-    assert not on_lash_cards(v, f, points, np.zeros(len(v), np.int64)).any()
+    allowed = landmark_surface(f, group)
+    face, _, _, _ = closest_on_surface(v, f, np.array([[0.0, 0.0, 0.3]]), allowed=allowed)
+    assert face[0] < len(skin_f)
+    assert closest_on_surface(v, f, np.array([[0.0, 0.0, 0.3]]))[0][0] >= len(skin_f)
+    assert landmark_surface(f, np.zeros(len(v), np.int64)) is None

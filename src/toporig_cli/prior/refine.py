@@ -6,10 +6,12 @@ geometry. ``prior.expressions.fit_to_head`` warps the template onto those landma
 registers its skin onto the head's surface. The template's own landmarks, read off that fitted
 template and dropped onto the head, follow the surface where the detector did not.
 
-The lip and eye contours and the irises stay as detected (``DETECTED``). They set the lip and
-lid seam bands, and MediaPipe finds them better on a plain head than the registration does.
-Registered lip contours were worse (1.43 -> 1.96 mm median on axis-aligned suite heads), and
-the rig tore more targets with them.
+The irises stay as detected (``DETECTED``). The lip contours go halfway between the detector's
+and the fitted template's (``LIP_BLEND``); the eye contours are the template's. On the same
+cached detections (``benchmarks/results/contours``, 12 cases per class, median of the per-head
+medians), lips detected / registered / halfway: axis-aligned 1.50 / 1.93 / 1.43 mm, turned
+low-poly caricatures 2.59 / 2.05 / 1.98; eye contours detected / registered: 1.65 / 1.25 and
+2.67 / 1.98. No moved landmark sits on a lash card (``landmark_surface``).
 
 Measured (``benchmarks/results/landmark_registration``), median error against the detection
 suite's carried answer, 4 cases per class: axis-aligned 1.81 -> 1.49 mm, decimated 2.66 ->
@@ -28,7 +30,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from toporig_cli.landmarks.detect import LEFT_EYE_RING, RIGHT_EYE_RING
 from toporig_cli.landmarks.eye_scale import human_eyed
 from toporig_cli.landmarks.schema import LandmarkSet
 from toporig_cli.prior.expressions import PriorConfig, fit_to_head
@@ -45,9 +46,10 @@ LIP_CONTOURS = (61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 185, 40, 39, 
                 269, 270, 409, 78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308, 191, 80, 81,
                 82, 13, 312, 311, 310, 415)
 """MediaPipe's outer and inner lip contours."""
-DETECTED = np.array(sorted(set(LIP_CONTOURS) | set(RIGHT_EYE_RING.tolist())
-                           | set(LEFT_EYE_RING.tolist()) | set(range(468, 478))))
-"""Landmarks kept as detected: the lip and eye contours and the irises."""
+LIP_BLEND = 0.5
+"""Weight of the detector's lip contours against the fitted template's."""
+DETECTED = np.arange(468, 478)
+"""Landmarks kept as detected: the irises."""
 REFINE_CONFIG = PriorConfig(register=RegisterConfig(stiffness=RegisterConfig().stiffness[:2]))
 """The fit the landmarks are read off: the prior's, with only the two stiffest of its four
 registration rounds (half its closest points and factorizations, about 0.9 s on a 100k-face
@@ -56,12 +58,14 @@ left to it: on the test split, ICT topology 0.09368 -> 0.09389 mm MAE and remesh
 0.07772 (``benchmarks/results/speed``, session 19); the detection suite's medians rose
 0.00-0.03 mm, 0.06 on the turned low-poly caricatures
 (``benchmarks/results/detection_suite_session19_refine2_compare.md``)."""
-REFINE_ROUNDS = 3
+REFINE_ROUNDS = 4
 """Fits per refinement. Each one after the first starts from the landmarks the one before read
-off the template, so the detector's own brows, oval, nose and cheeks weigh less each round and
-the surface more. Detection suite, 12 cases per class, median of the per-head median errors,
-1 / 2 / 3 rounds: axis-aligned 1.31 / 1.21 / 1.16 mm, turned low-poly caricatures 2.45 / 2.21 /
-2.11 (``benchmarks/results/detection_suite_session21*``)."""
+off the template, so the detector's own landmarks weigh less each round and the surface more.
+Detection suite, 12 cases per class, median of the per-head median errors, 1 / 2 / 3 rounds
+(contours kept as detected): axis-aligned 1.31 / 1.21 / 1.16 mm, turned low-poly caricatures
+2.45 / 2.21 / 2.11 (``benchmarks/results/detection_suite_session21*``). With the eye contours
+moved too, 3 / 4 rounds, pooled: 1.15 / 1.14 and 2.04 / 1.98 (``benchmarks/results/contours``).
+Each round costs about 1.3 s, nearly whatever the head's size."""
 
 
 def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
@@ -69,30 +73,30 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
                   rounds: int = REFINE_ROUNDS
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(L, 3) ``points`` (MediaPipe-478 on the surface, NaN where missing) with every landmark
-    outside ``DETECTED`` moved to the template's own, read off the template fitted onto the
-    head (align, warp, register) and dropped onto its surface by closest point; a contour on a
-    lash card (``on_lash_cards``) goes to the nearest skin. Each of ``rounds`` fits starts from
-    the landmarks the one before moved (``REFINE_ROUNDS``; 0 leaves them as given). Returns the points, and the moved
-    ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
+    outside ``DETECTED`` moved to the template's own (the lip contours halfway there,
+    ``LIP_BLEND``), read off the template fitted onto the head (align, warp, register) and
+    dropped onto its surface, lash cards aside (``landmark_surface``), by closest point. Each of
+    ``rounds`` fits starts from the landmarks the one before moved (``REFINE_ROUNDS``; 0 leaves
+    them as given). Returns the points, and the moved ones' mask (L,), faces (M,) and
+    barycentrics (M, 3)."""
     tmpl = template if template is not None else bundled_template()
     faces = np.asarray(faces, np.int64)
     verts = np.asarray(vertices, np.float64)
     points = np.array(points, np.float64)
-    shape, at = _fitting_shape(verts, faces, points)
-    at = at.copy()  # may be ``points`` itself, which must keep the detected positions
+    shape, detected = _fitting_shape(verts, faces, points)
+    at = detected.copy()
     face, bary = np.zeros(len(points), np.int64), np.zeros((len(points), 3))
     move = np.zeros(len(points), bool)
+    lips = np.array(LIP_CONTOURS)
+    lips = lips[lips < len(points)]
     for _ in range(rounds):
         fit = fit_to_head(shape, faces, at, tmpl, config)
-        fitted = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
-        move = np.isfinite(fitted).all(1) & np.isfinite(points).all(1)
+        goal = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
+        goal[lips] = LIP_BLEND * detected[lips] + (1.0 - LIP_BLEND) * goal[lips]
+        move = np.isfinite(goal).all(1) & np.isfinite(points).all(1)
         move[DETECTED[DETECTED < len(move)]] = False
-        face[move], bary[move], _, _ = closest_on_surface(shape, faces, fitted[move])
-        lashed = on_lash_cards(shape, faces, at, fit.head_group) & ~move
-        if lashed.any():
-            face[lashed], bary[lashed], _, _ = closest_on_surface(
-                shape, faces, at[lashed], allowed=fit.head_group[faces[:, 0]] == 0)
-        move |= lashed
+        face[move], bary[move], _, _ = closest_on_surface(
+            shape, faces, goal[move], allowed=landmark_surface(faces, fit.head_group))
         at[move] = np.einsum("mj,mjc->mc", bary[move], shape[faces[face[move]]])
     points[move] = np.einsum("mj,mjc->mc", bary[move], verts[faces[face[move]]])
     return points, move, face[move], bary[move]
@@ -116,19 +120,12 @@ def _fitting_shape(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
     return shrunk[0], at
 
 
-def on_lash_cards(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
-                  head_group: np.ndarray) -> np.ndarray:
-    """(L,) bool: found ``points`` whose surface is a lash card (``head_group``, per vertex, is
-    the template part each head vertex takes): a contour ray stopped by the lashes in front of
-    the lid, so the lid contour is dropped onto the nearest skin instead."""
-    found = np.isfinite(points).all(1)
-    out = np.zeros(len(points), bool)
-    skin = head_group[faces[:, 0]] == 0
-    if not found.any() or not skin.any() or not (head_group == LASHES).any():
-        return out
-    on, _, _, _ = closest_on_surface(vertices, faces, points[found])
-    out[found] = head_group[faces[on, 0]] == LASHES
-    return out
+def landmark_surface(faces: np.ndarray, head_group: np.ndarray) -> np.ndarray | None:
+    """(F,) bool: the faces a moved landmark may sit on, all but the lash cards'
+    (``head_group``, per vertex, is the template part each head vertex takes), so a lid contour
+    under the lashes lands on the lid; None when there are no lash cards (or nothing else)."""
+    cards = head_group[faces[:, 0]] == LASHES
+    return ~cards if cards.any() and not cards.all() else None
 
 
 def refine_landmarks(mesh: WeldedMesh, landmarks: LandmarkSet) -> LandmarkSet:

@@ -8,7 +8,7 @@ Stages (each timed into ``RigResult.timings``):
 1. ``weld``: the welded world-space view (``core.weld``); everything below runs on it and the
    result scatters back to the input's primitives, so split copies move identically.
 2. ``landmarks``: MediaPipe detection (``landmarks.pipeline``), refined by the template fitted
-   onto the surface outside the lip and eye contours (``prior.refine``), or a user file
+   onto the surface everywhere but the irises (``prior.refine``), or a user file
    re-anchored onto the welded surface by closest point (``landmarks.user_file``).
 3. ``eyes``: eye components and sphere fits, inserted eyeballs where an eye is fused, missing or
    an empty socket (``rig.eyes.find_eyes``, ``rig.eyeball``), shrunk or set back until no point
