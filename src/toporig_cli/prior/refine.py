@@ -65,7 +65,7 @@ Detection suite, 12 cases per class, median of the per-head median errors, 1 / 2
 (contours kept as detected): axis-aligned 1.31 / 1.21 / 1.16 mm, turned low-poly caricatures
 2.45 / 2.21 / 2.11 (``benchmarks/results/detection_suite_session21*``). With the eye contours
 moved too, 3 / 4 rounds, pooled: 1.15 / 1.14 and 2.04 / 1.98 (``benchmarks/results/contours``).
-Each round costs about 1.3 s, nearly whatever the head's size."""
+Each round costs 1.3-1.7 s on the 2-core box, nearly whatever the head's size."""
 
 
 def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
@@ -87,14 +87,15 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     at = detected.copy()
     face, bary = np.zeros(len(points), np.int64), np.zeros((len(points), 3))
     move = np.zeros(len(points), bool)
+    movable = np.isfinite(points).all(1)
+    movable[DETECTED[DETECTED < len(points)]] = False
     lips = np.array(LIP_CONTOURS)
     lips = lips[lips < len(points)]
     for _ in range(rounds):
         fit = fit_to_head(shape, faces, at, tmpl, config)
         goal = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
         goal[lips] = LIP_BLEND * detected[lips] + (1.0 - LIP_BLEND) * goal[lips]
-        move = np.isfinite(goal).all(1) & np.isfinite(points).all(1)
-        move[DETECTED[DETECTED < len(move)]] = False
+        move = movable & np.isfinite(goal).all(1)
         face[move], bary[move], _, _ = closest_on_surface(
             shape, faces, goal[move], allowed=landmark_surface(faces, fit.head_group))
         at[move] = np.einsum("mj,mjc->mc", bary[move], shape[faces[face[move]]])
