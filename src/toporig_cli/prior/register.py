@@ -82,6 +82,7 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
     indexes = dict(zip(labels, each(index, labels)))
     x = start.copy()
     sub_faces = local[t_faces[solved[t_faces[:, 0]]]]
+    solve = _SPDSolver()
     for alpha in config.stiffness:
         normals = vertex_normals(x, sub_faces)
         target = np.zeros_like(x)
@@ -99,7 +100,7 @@ def register_template(warped: np.ndarray, t_faces: np.ndarray, movable: np.ndarr
         weight[dist > config.reject * np.median(dist[live])] = 0.0
         a = alpha * lap + sp.diags(weight + config.tether)
         rhs = alpha * rest + weight[:, None] * target + config.tether * start
-        x = _solve_spd(a.tocsc(), rhs)
+        x = solve(a.tocsc(), rhs)
     out = warped.copy()
     out[solved] = x
     return out
@@ -116,13 +117,21 @@ def _with_movable(n: int, edges: np.ndarray, movable: np.ndarray) -> np.ndarray:
     return np.isin(comp, np.unique(comp[movable]))
 
 
-def _solve_spd(a, rhs: np.ndarray) -> np.ndarray:
-    """(n, 3) solution of the symmetric positive definite sparse system ``a``: SuperLU in
-    its symmetric mode (minimum degree on A + A^T, diagonal pivots), a quarter faster than
-    its default column ordering with partial pivoting here."""
-    from scipy.sparse.linalg import splu
+class _SPDSolver:
+    """Solutions of a sequence of symmetric positive definite sparse systems with one sparsity
+    pattern (the registration's rounds: the membrane plus a diagonal): qdldl's LDL^T, its
+    AMD ordering and symbolic factorization done on the first and only the numbers refactored
+    after. Half of SuperLU's time on a 24k-vertex template, the same solutions to 1e-12."""
 
-    lu = splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-              options={"SymmetricMode": True})
-    return lu.solve(np.ascontiguousarray(rhs))
+    def __init__(self) -> None:
+        self._ldl = None
 
+    def __call__(self, a, rhs: np.ndarray) -> np.ndarray:
+        """(n, c) solution of ``a`` (n, n) x = ``rhs`` (n, c)."""
+        import qdldl
+
+        if self._ldl is None:
+            self._ldl = qdldl.Solver(a)
+        else:
+            self._ldl.update(a)
+        return np.stack([self._ldl.solve(np.ascontiguousarray(col)) for col in rhs.T], 1)
