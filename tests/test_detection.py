@@ -216,16 +216,16 @@ def test_refined_landmarks_sit_closer_to_the_answer(maker, axis_aligned, cls):
 
 
 def test_each_refinement_round_starts_from_the_one_before(axis_aligned):
-    """``refine_points(rounds=2)`` is one round run on the landmarks one round gave (but for
-    the lip contours, which go halfway to the detector's own in every round), and the default
-    rounds sit closer to the answer than a single one."""
-    from toporig_cli.prior.refine import LIP_CONTOURS, REFINE_ROUNDS, refine_points
+    """``refine_points(steps=(a, b))`` is round ``b`` run on the landmarks round ``a`` gave (but
+    for the lip contours, which go halfway to the detector's own in every round), and the
+    default rounds sit closer to the answer than a single one."""
+    from toporig_cli.prior.refine import LIP_CONTOURS, REFINE_STEPS, refine_points
 
     case, (det, _, _, _) = axis_aligned
     v, f, detected = case.vertices, case.faces, det.landmarks.points
-    once = refine_points(v, f, detected, rounds=1)[0]
-    twice = refine_points(v, f, detected, rounds=2)[0]
-    again = refine_points(v, f, once, rounds=1)[0]
+    once = refine_points(v, f, detected, steps=(1.5,))[0]
+    twice = refine_points(v, f, detected, steps=(1.5, 1.0))[0]
+    again = refine_points(v, f, once, steps=(1.0,))[0]
     lips = np.isin(np.arange(len(detected)), LIP_CONTOURS)
     np.testing.assert_allclose(twice[~lips], again[~lips], atol=1e-9)
     assert np.isfinite(twice[lips]).all() and not np.allclose(twice[lips], again[lips])
@@ -235,6 +235,8 @@ def test_each_refinement_round_starts_from_the_one_before(axis_aligned):
     def median_mm(points):
         return np.median(np.linalg.norm(case.to_ict(points)[ok] - truth[ok], axis=1)) * MM
 
+    single = refine_points(v, f, detected, steps=(1.0,))[0]
     default = refine_points(v, f, detected)[0]
-    print(f"1 round {median_mm(once):.2f} mm, {REFINE_ROUNDS} rounds {median_mm(default):.2f}")
-    assert REFINE_ROUNDS > 1 and median_mm(default) < median_mm(once) - 0.03
+    print(f"1 round {median_mm(single):.2f} mm, {len(REFINE_STEPS)} rounds "
+          f"{median_mm(default):.2f}")
+    assert len(REFINE_STEPS) > 1 and median_mm(default) < median_mm(single) - 0.03

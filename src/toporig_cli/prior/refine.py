@@ -16,7 +16,7 @@ low-poly caricatures 2.59 / 2.05 / 1.98; eye contours detected / registered: 1.6
 Measured (``benchmarks/results/landmark_registration``), median error against the detection
 suite's carried answer, 4 cases per class: axis-aligned 1.81 -> 1.49 mm, decimated 2.66 ->
 1.95, caricature 2.83 -> 2.42, turned low-poly caricatures 3.61 -> 3.01. The fit is run
-``REFINE_ROUNDS`` times, each from the landmarks the one before moved.
+once per ``REFINE_STEPS`` entry, each from the landmarks the one before moved.
 
 A head with big eyeballs is fitted in the shape it was detected in, its eye regions shrunk to
 human proportions (``landmarks.eye_scale``), and the moved landmarks are read back on its own
@@ -58,27 +58,32 @@ left to it: on the test split, ICT topology 0.09368 -> 0.09389 mm MAE and remesh
 0.07772 (``benchmarks/results/speed``, session 19); the detection suite's medians rose
 0.00-0.03 mm, 0.06 on the turned low-poly caricatures
 (``benchmarks/results/detection_suite_session19_refine2_compare.md``)."""
-REFINE_ROUNDS = 4
-"""Fits per refinement. Each one after the first starts from the landmarks the one before read
-off the template, so the detector's own landmarks weigh less each round and the surface more.
-Detection suite, 12 cases per class, median of the per-head median errors, 1 / 2 / 3 rounds
-(contours kept as detected): axis-aligned 1.31 / 1.21 / 1.16 mm, turned low-poly caricatures
-2.45 / 2.21 / 2.11 (``benchmarks/results/detection_suite_session21*``). With the eye contours
-moved too, 3 / 4 rounds, pooled: 1.15 / 1.14 and 2.04 / 1.98 (``benchmarks/results/contours``).
-Each round costs 1.3-1.7 s on the 2-core box, nearly whatever the head's size."""
+REFINE_STEPS: tuple[float, ...] = (1.5, 1.5, 1.0)
+"""One fit per entry, each from the landmarks the one before moved, so the detector's own
+landmarks weigh less each round and the surface more; each round moves them this fraction of
+the way to the fitted template's (1: all the way). The rounds converge like a fixed-point
+iteration, so the first ones overshoot, and the last lands on its own read-off. Detection
+suite, 12 cases per class, median of the per-head median errors, 1 / 2 / 3 rounds of 1 (contours
+kept as detected): axis-aligned 1.31 / 1.21 / 1.16 mm, turned low-poly caricatures 2.45 / 2.21 /
+2.11 (``benchmarks/results/detection_suite_session21*``). With the contours as now, pooled over
+the same cached detections (``benchmarks/results/refine_steps``), four rounds of 1 against
+these three: axis-aligned 1.142 / 1.137, decimated 1.429 / 1.424, caricature 1.705 / 1.707,
+turned low-poly caricatures 1.978 / 1.975; three rounds of 1.4 gave 1.161 / 1.441 / 1.719 /
+1.981, of 1.7 turned low-poly 2.124; two rounds (1.5, 1) 2.087. A round costs 1.3-1.7 s on the
+2-core box, nearly whatever the head's size."""
 
 
 def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
                   template: Template | None = None, config: PriorConfig = REFINE_CONFIG,
-                  rounds: int = REFINE_ROUNDS
+                  steps: tuple[float, ...] = REFINE_STEPS
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(L, 3) ``points`` (MediaPipe-478 on the surface, NaN where missing) with every landmark
     outside ``DETECTED`` moved to the template's own (the lip contours halfway there,
     ``LIP_BLEND``), read off the template fitted onto the head (align, warp, register) and
-    dropped onto its surface, lash cards aside (``landmark_surface``), by closest point. Each of
-    ``rounds`` fits starts from the landmarks the one before moved (``REFINE_ROUNDS``; 0 leaves
-    them as given). Returns the points, and the moved ones' mask (L,), faces (M,) and
-    barycentrics (M, 3)."""
+    dropped onto its surface, lash cards aside (``landmark_surface``), by closest point. Each
+    round, one per ``steps`` entry, starts from the landmarks the one before moved and moves
+    them that fraction of the way (``REFINE_STEPS``; none leaves them as given). Returns the
+    points, and the moved ones' mask (L,), faces (M,) and barycentrics (M, 3)."""
     tmpl = template if template is not None else bundled_template()
     faces = np.asarray(faces, np.int64)
     verts = np.asarray(vertices, np.float64)
@@ -91,11 +96,12 @@ def refine_points(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     movable[DETECTED[DETECTED < len(points)]] = False
     lips = np.array(LIP_CONTOURS)
     lips = lips[lips < len(points)]
-    for _ in range(rounds):
+    for step in steps:
         fit = fit_to_head(shape, faces, at, tmpl, config)
         goal = fit.to_template.inverse().apply(tmpl.anchors.evaluate(fit.template))
         goal[lips] = LIP_BLEND * detected[lips] + (1.0 - LIP_BLEND) * goal[lips]
         move = movable & np.isfinite(goal).all(1)
+        goal[move] = at[move] + step * (goal[move] - at[move])
         face[move], bary[move], _, _ = closest_on_surface(
             shape, faces, goal[move], allowed=landmark_surface(faces, fit.head_group))
         at[move] = np.einsum("mj,mjc->mc", bary[move], shape[faces[face[move]]])
