@@ -91,3 +91,30 @@ def test_bad_input_is_an_input_error(tmp_path, checked, rigged):
     res = CliRunner().invoke(app, ["check", str(EXAMPLES / "head.glb"), "--out",
                                    str(tmp_path / "file")])
     assert res.exit_code != 0
+
+
+def test_mouth_close_is_shown_over_the_open_jaw(rigged):
+    """mouthClose, defined over jawOpen (``controls.POSED_OVER``), is labelled and shown posed
+    over it: its cell is the render of jawOpen + mouthClose, not of mouthClose alone (which
+    drives the lower lip up into the upper one)."""
+    from toporig_cli.controls import rest_pose
+    from toporig_cli.eval.check import load_rig
+    from toporig_cli.rig.preview import contact_sheet, posed_targets
+
+    rig = load_rig(rigged)
+    idx = {n: i for i, n in enumerate(rig.names)}
+    jaw, close = rig.deltas[idx["jawOpen"]], rig.deltas[idx["mouthClose"]]
+    labels, rests = posed_targets(rig.names, rig.deltas, [idx["mouthClose"], idx["browDown_L"]])
+    assert labels == ["mouthClose + jawOpen", "browDown_L"] and rests[1] is None
+    np.testing.assert_array_equal(rests[0], jaw)
+    assert rest_pose("mouthClose", ["mouthClose"], close[None]) is None  # no base: as it is
+    lm = rig.landmarks
+
+    def sheet(deltas, rest=None):
+        return contact_sheet(rig.vertices, rig.faces, deltas[None], labels[:1], lm.up,
+                             lm.forward, focus=lm.points[lm.valid],
+                             rests=None if rest is None else [rest]).astype(float)
+
+    posed, summed, alone = sheet(close, jaw), sheet(jaw + close), sheet(close)
+    assert np.abs(posed - summed).mean() < 0.1
+    assert np.abs(posed - alone).mean() > 1.0

@@ -6,7 +6,10 @@ AU12-AU19 are the eight ``eyeLook*`` gaze controls and AU26 is ``jawOpen``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 ICT_NAMES: tuple[str, ...] = (
     "browDown_L", "browDown_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L",
@@ -23,6 +26,21 @@ ICT_NAMES: tuple[str, ...] = (
 )
 
 NUM_CONTROLS = len(ICT_NAMES)
+
+POSED_OVER: dict[str, str] = {"mouthClose": "jawOpen"}
+"""Controls defined on top of another, in ICT as in ARKit: mouthClose closes the lips over an
+open jaw. ICT's lifts the lower lip by the 3.8 cm jawOpen drops it, so on the neutral alone it
+drives the lower lip up into the upper one. Contact sheets show it, and ``toporig check`` judges
+it, posed over its base."""
+
+
+def rest_pose(name: str, names: Sequence[str], deltas: np.ndarray) -> np.ndarray | None:
+    """(V, 3) deltas of the control ``name`` is posed over (``POSED_OVER``), read from the
+    targets ``names`` (K,) / ``deltas`` (K, V, 3); None when it has no base or the base is not
+    among them."""
+    base = POSED_OVER.get(name)
+    names = list(names)
+    return np.asarray(deltas[names.index(base)]) if base in names else None
 
 _REGION_BY_PREFIX = (
     ("brow", "brow"), ("eye", "eye"), ("cheek", "cheek"), ("jaw", "jaw"),

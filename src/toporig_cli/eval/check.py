@@ -21,6 +21,9 @@ Result of one control, first match wins:
 - ``miss``: the intended category is not among the 3 largest rises, or rose less than ``RISE``.
 - ``pass`` otherwise. Rig score = passing / checkable controls.
 
+A control defined over another (``controls.POSED_OVER``: mouthClose over jawOpen) is rendered,
+scored and tested for folds posed over its base, and rises from the base's render.
+
 Left/right: ICT and ARKit "Left" is the subject's left. MediaPipe's "Left" categories are the
 subject's left too on an unmirrored frontal render (the subject's left on the image's right),
 so the intended category is used as it is. Measured on the shipped model's rig of
@@ -224,8 +227,9 @@ def check_rig(rig: LoadedRig, controls: Sequence[str] | None = None,
     cam = frame_mesh(rig.vertices, lm.up, lm.forward, width=RENDER_SIZE, height=RENDER_SIZE,
                      margin=FACE_MARGIN, focus=lm.points[lm.valid])
     sel = select(rig, controls)
+    rests = [ctl.rest_pose(rig.names[i], rig.names, rig.deltas) for i in sel]
     rows = check_targets(rig.vertices, rig.faces, [rig.names[i] for i in sel], rig.deltas[sel],
-                         cam, rig.face_height, DEAD_FRACTION, rig.shading, on_target)
+                         cam, rig.face_height, DEAD_FRACTION, rig.shading, on_target, rests)
     if rows is None:
         raise LandmarkError(f"{rig.path}: the blendshape classifier finds no face on the "
                             "neutral render")
@@ -238,18 +242,23 @@ def check_rig(rig: LoadedRig, controls: Sequence[str] | None = None,
 
         shut = blinks_left_open(rig.welded, lm, names, rig.deltas[sel])
     scale = mm_scale(lm.head_height)
-    torn = [n for n, d in zip(names, rig.deltas[sel])
-            if folded_or_torn(rig.vertices, rig.faces, d, scale)]
+    torn = [n for n, d, rest in zip(names, rig.deltas[sel], rests)
+            if folded_or_torn(rig.vertices if rest is None else rig.vertices + rest, rig.faces,
+                              d, scale)]
     return CheckReport(str(rig.path), rows, shut, torn)
 
 
 def check_targets(vertices: np.ndarray, faces: np.ndarray, names: Sequence[str],
                   deltas: np.ndarray, camera, scale: float, dead_below: float,
                   shading: dict | None = None,
-                  on_target: Callable[[str], None] | None = None) -> list[ControlCheck] | None:
+                  on_target: Callable[[str], None] | None = None,
+                  rests: Sequence[np.ndarray | None] | None = None
+                  ) -> list[ControlCheck] | None:
     """The check's verdict for each target (names (K,), deltas (K, V, 3)) seen through
     ``camera``; displacements are measured in units of ``scale`` and a target moving less than
-    ``dead_below`` of them is dead. None when the classifier finds no face on the neutral."""
+    ``dead_below`` of them is dead. A target with a rest pose (``rests``, (V, 3) or None each;
+    by default ``controls.rest_pose`` among these targets) rises from that pose, not from the
+    neutral. None when the classifier finds no face on the neutral."""
     from toporig_cli.landmarks.detect import shared_detector
     from toporig_cli.landmarks.render import RayTarget, render
 
@@ -266,16 +275,19 @@ def check_targets(vertices: np.ndarray, faces: np.ndarray, names: Sequence[str],
     cats = [c for c in base if c != "_neutral"]
     seen = set(cats) - BLIND
     size = np.linalg.norm(deltas, axis=2).max(1) / scale if len(deltas) else np.zeros(0)
+    if rests is None:
+        rests = [ctl.rest_pose(n, names, deltas) for n in names]
     rows = []
-    for name, d, disp in zip(names, deltas, size.tolist()):
+    for name, d, disp, rest in zip(names, deltas, size.tolist(), rests):
         cat = classifier_category(name)
         row = ControlCheck(name, cat, "not checkable", displacement=disp)
         rows.append(row)
         if cat in seen and disp < dead_below:
             row.status = "dead"
         elif cat in seen:
-            got = scores(vertices + d)
-            row.status = "no face" if got is None else _verdict(row, cat, cats, base, got)
+            start = base if rest is None else scores(vertices + rest)
+            got = None if start is None else scores(vertices + (d if rest is None else rest + d))
+            row.status = "no face" if got is None else _verdict(row, cat, cats, start, got)
         if on_target is not None:
             on_target(name)
     return rows
@@ -330,12 +342,13 @@ def check_markdown(report: CheckReport) -> str:
 def check_sheet(rig: LoadedRig, report: CheckReport) -> np.ndarray:
     """A contact sheet (``rig.preview.contact_sheet``) of the neutral and each checked target,
     labelled with its status; the title carries the score. Returns (H, W, 3) uint8 RGB."""
-    from toporig_cli.rig.preview import contact_sheet
+    from toporig_cli.rig.preview import contact_sheet, posed_targets
 
     sel = select(rig, [r.control for r in report.rows])
     status = {r.control: r.status for r in report.rows}
-    labels = [f"{rig.names[i]}: {status[rig.names[i]].replace('not checkable', 'n/a')}"
-              for i in sel]
+    names, rests = posed_targets(rig.names, rig.deltas, sel)
+    labels = [f"{name}: {status[rig.names[i]].replace('not checkable', 'n/a')}"
+              for i, name in zip(sel, names)]
     lm = rig.landmarks
     uv = rig.shading.get("uv")
     return contact_sheet(rig.vertices, rig.faces, rig.deltas[sel], labels, lm.up, lm.forward,
@@ -343,7 +356,7 @@ def check_sheet(rig: LoadedRig, report: CheckReport) -> np.ndarray:
                          vertex_colors=rig.shading.get("vertex_colors"), uv=uv,
                          texture=rig.shading.get("texture") if uv is not None else None,
                          title=f"{rig.path.name}: score {report.score:.2f} "
-                         f"({len(report.checkable)} checkable)")
+                         f"({len(report.checkable)} checkable)", rests=rests)
 
 
 __all__ = ["BLIND", "CheckReport", "ControlCheck", "LoadedRig", "check_markdown", "check_rig",

@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from toporig_cli.controls import POSED_OVER, rest_pose
 from toporig_cli.landmarks.camera import frame_mesh
 from toporig_cli.landmarks.render import (DEFAULT_BASE_COLOR, RayTarget, render,
                                           render_heatmap_colors)
@@ -30,8 +31,10 @@ def contact_sheet(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
                   focus: np.ndarray | None = None, vertex_colors: np.ndarray | None = None,
                   uv: np.ndarray | None = None, texture: np.ndarray | None = None,
                   heatmap: bool = False, cell: int = CELL, columns: int = COLUMNS,
-                  title: str | None = None, unit_scale: float | None = None) -> np.ndarray:
-    """Render the neutral plus each of K targets into one labelled grid.
+                  title: str | None = None, unit_scale: float | None = None,
+                  rests: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
+    """Render the neutral plus each of K targets into one labelled grid; a target with a rest
+    pose (``rests``: (V, 3) or None each, ``posed_targets``) is shown posed over it.
 
     Args:
         vertices: (V, 3) neutral positions; faces: (F, 3).
@@ -49,6 +52,7 @@ def contact_sheet(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
 
     v0 = np.asarray(vertices, np.float64)
     k = len(names)
+    rests = [None] * k if rests is None else rests
     cam = frame_mesh(v0, up, forward, width=cell, height=cell, margin=1.15, focus=focus)
     labels = ["neutral"] + list(names)
     columns = max(1, min(columns, k + 1))
@@ -63,6 +67,8 @@ def contact_sheet(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
         top = head.shape[0]
     for i, label in enumerate(labels):
         d = np.zeros_like(v0) if i == 0 else np.asarray(deltas[i - 1], np.float64)
+        if i > 0 and rests[i - 1] is not None:
+            d = d + rests[i - 1]
         kwargs: dict = {}
         if heatmap:
             mag = np.linalg.norm(d, axis=1)
@@ -81,6 +87,17 @@ def contact_sheet(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
         cv2.putText(sheet, label, (x + 4, y + LABEL_H - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
                     (0, 0, 0), 1, cv2.LINE_AA)
     return sheet
+
+
+def posed_targets(names: Sequence[str], deltas: np.ndarray, sel: Sequence[int]
+                  ) -> tuple[list[str], list[np.ndarray | None]]:
+    """Labels and rest poses of the targets ``sel`` of ``names`` (K,) / ``deltas`` (K, V, 3):
+    a control defined over another (``controls.POSED_OVER``) is labelled "mouthClose + jawOpen"
+    and posed over its base (``controls.rest_pose``), the others are as they are."""
+    rests = [rest_pose(names[i], names, deltas) for i in sel]
+    labels = [names[i] if r is None else f"{names[i]} + {POSED_OVER[names[i]]}"
+              for i, r in zip(sel, rests)]
+    return labels, rests
 
 
 def combined_mesh(vertices: np.ndarray, faces: np.ndarray, deltas: np.ndarray,
@@ -132,18 +149,14 @@ def rig_contact_sheet(mesh, result, landmarks, shading: dict | None = None,
     targets in ``names``."""
     shading = shading or {}
     sel = [i for i, n in enumerate(result.names) if names is None or n in names]
-    v, f, d, col, uv = combined_mesh(mesh.vertices, mesh.faces, result.deltas[sel],
-                                     [_subset(x, sel) for x in result.extras],
+    v, f, d, col, uv = combined_mesh(mesh.vertices, mesh.faces, result.deltas, result.extras,
                                      shading.get("vertex_colors"), shading.get("uv"))
+    labels, rests = posed_targets(result.names, d, sel)
     tex = shading.get("texture") if uv is not None else None
     focus = landmarks.points[landmarks.valid] if landmarks is not None else None
-    return contact_sheet(v, f, d, [result.names[i] for i in sel], landmarks.up,
-                         landmarks.forward, focus=focus, vertex_colors=col, uv=uv, texture=tex,
-                         heatmap=heatmap, title=title)
-
-
-def _subset(extra, sel: list[int]):
-    return replace(extra, deltas=None if extra.deltas is None else extra.deltas[sel])
+    return contact_sheet(v, f, d[sel], labels, landmarks.up, landmarks.forward, focus=focus,
+                         vertex_colors=col, uv=uv, texture=tex, heatmap=heatmap, title=title,
+                         rests=rests)
 
 
 def read_rigged(path) -> tuple:
@@ -204,12 +217,12 @@ def glb_contact_sheet(path, names: Sequence[str] | None = None, heatmap: bool = 
     det = detect_landmarks_full(mesh.vertices, mesh.faces, up=up, forward=forward, **shading)
     lm = det.landmarks
     uv = shading.get("uv")
-    return contact_sheet(mesh.vertices, mesh.faces, deltas[sel], [all_names[i] for i in sel],
-                         lm.up, lm.forward, focus=lm.points[lm.valid],
-                         vertex_colors=shading.get("vertex_colors"), uv=uv,
-                         texture=shading.get("texture") if uv is not None else None,
+    labels, rests = posed_targets(all_names, deltas, sel)
+    return contact_sheet(mesh.vertices, mesh.faces, deltas[sel], labels, lm.up, lm.forward,
+                         focus=lm.points[lm.valid], vertex_colors=shading.get("vertex_colors"),
+                         uv=uv, texture=shading.get("texture") if uv is not None else None,
                          heatmap=heatmap, title=str(getattr(path, "name", path)), cell=cell,
-                         columns=columns)
+                         columns=columns, rests=rests)
 
 
 def opening_mask(camera, points: np.ndarray, extra_loops: Sequence[np.ndarray] = ()
