@@ -599,9 +599,14 @@ def test_console_script_no_numpy_warnings(tmp_path, case):
     assert "degenerate" not in proc.stderr and "Warning" not in proc.stderr
 
 
-def test_rig_output_failing_the_validator_exits_4(tmp_path, capsys, monkeypatch):
-    """The reader lets a material factor of 2 through, the validator does not: that is our bug,
-    so the output is deleted and the one line names the first validator error."""
+def test_rig_output_failing_the_validator_as_its_input_does(tmp_path, capsys, monkeypatch):
+    """The reader lets a material factor of 2 through and the rig keeps the material as it is,
+    so the output fails the validator as the input does: it is deleted, and the one line (exit
+    2) says the input fails, naming the first validator error. The same output from an input
+    that passes would be our bug (exit 4)."""
+    from toporig_cli.errors import ExportError, InputError
+    from toporig_cli.export.validate import reject_output
+
     _need_validator()
     src = _glb_with(tmp_path, "bright.glb", lambda d: d["materials"][0].setdefault(
         "pbrMetallicRoughness", {}).update(baseColorFactor=[2, 2, 2, 1]))
@@ -610,10 +615,18 @@ def test_rig_output_failing_the_validator_exits_4(tmp_path, capsys, monkeypatch)
     code, _, err = _main(["rig", str(src), "-o", str(out), "--no-mouth", "--no-gaze",
                           "--controls", "jawOpen"], capsys, monkeypatch)
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert code == 4 and len(lines) == 1, err
-    assert "fails the glTF validator (deleted): VALUE_NOT_IN_RANGE at /materials/0" in lines[0]
+    assert code == 2 and len(lines) == 1, err
+    assert f"{src}: the input itself fails the glTF validator (output deleted): " \
+        "VALUE_NOT_IN_RANGE at /materials/0" in lines[0]
     assert "+2 more, see --verbose" in lines[0]
     assert list(out.parent.iterdir()) == []
+    for source, kind in ((EXAMPLES / "head.glb", ExportError), (None, ExportError),
+                         (src, InputError)):
+        copy = tmp_path / "copy.glb"
+        shutil.copy(src, copy)
+        exc = reject_output([copy], source)
+        assert type(exc) is kind and not copy.exists()
+        assert "VALUE_NOT_IN_RANGE at /materials/0" in str(exc)
 
 
 def test_batch_summary_one_line_per_head(tmp_path, capsys, monkeypatch):

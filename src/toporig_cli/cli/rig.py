@@ -119,7 +119,8 @@ def outputs_of(out: Path, preview: Path | None) -> tuple[Path, ...]:
 def rig_checked(src: Path, out: Path, net, opts, *, meta: dict, preview: Path | None,
                 heatmap: bool):
     """``rig_file`` whose outputs are all deleted when it fails, is interrupted, or writes a
-    file the validator finds errors in (ExportError, exit 4: a bug of ours)."""
+    file the validator finds errors in (ExportError, exit 4: a bug of ours; InputError, exit 2,
+    when the input fails with the same errors)."""
     from toporig_cli.core.files import provisional
     from toporig_cli.export.validate import reject_output
     from toporig_cli.export.rig_run import rig_file
@@ -127,7 +128,7 @@ def rig_checked(src: Path, out: Path, net, opts, *, meta: dict, preview: Path | 
     with provisional(*outputs_of(out, preview)):
         run = rig_file(src, out, net, opts, meta=meta, preview=preview, heatmap=heatmap)
         if run.validator is not None and run.validator["errors"]:
-            raise reject_output([*run.files, *([preview] if preview else [])])
+            raise reject_output([*run.files, *([preview] if preview else [])], src)
     return run
 
 

@@ -150,10 +150,13 @@ def error_lines(report: dict[str, Any]) -> list[str]:
     return out
 
 
-def reject_output(files: list[str | os.PathLike]) -> ExportError:
-    """Our output failed validation (a bug of ours): delete every file written, log all the
-    validator's errors at debug level (``--verbose``) and return the one-line error to raise,
-    naming the first."""
+def reject_output(files: list[str | os.PathLike], source: str | os.PathLike | None = None
+                  ) -> ExportError | InputError:
+    """Our output failed validation: delete every file written, log all the validator's errors
+    at debug level (``--verbose``) and return the one-line error to raise, naming the first.
+    When the glTF ``source`` fails the validator with every one of those errors too (a material
+    value out of range, kept as it was), it is the input's fault (InputError); otherwise a bug
+    of ours (ExportError)."""
     first = Path(files[0])
     try:
         lines = error_lines(validate_gltf(first))
@@ -167,4 +170,18 @@ def reject_output(files: list[str | os.PathLike]) -> ExportError:
     head = lines[0] if lines else "errors reported"
     head = head if len(head) <= 160 else head[:159] + "…"
     more = f" (+{len(lines) - 1} more, see --verbose)" if len(lines) > 1 else ""
+    if lines and _inherited(source, lines):
+        return InputError(f"{source}: the input itself fails the glTF validator (output "
+                          f"deleted): {head.rstrip('.')}{more}")
     return ExportError(f"{first}: our output fails the glTF validator (deleted): {head}{more}")
+
+
+def _inherited(source: str | os.PathLike | None, lines: list[str]) -> bool:
+    """Whether the glTF/GLB ``source`` fails the validator with every one of ``lines``."""
+    if source is None or Path(source).suffix.lower() not in (".gltf", ".glb"):
+        return False
+    try:
+        own = set(error_lines(validate_gltf(source)))
+    except ExportError:
+        return False
+    return set(lines) <= own
