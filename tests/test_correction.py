@@ -148,7 +148,8 @@ def test_train_correction_cli_writes_a_loadable_correction(one_build) -> None:
 
 def test_train_correction_adds_up_several_builds(one_build, tmp_path: Path) -> None:
     """Repeated --data: the samples of every build count once; one build's fit differs; the
-    network models refuse more than one folder in one line."""
+    fits of the builds one by one add up to it (repeated --sums); the network models refuse
+    more than one folder in one line."""
     from typer.testing import CliRunner
 
     from toporig_cli.cli.app import app
@@ -162,9 +163,39 @@ def test_train_correction_adds_up_several_builds(one_build, tmp_path: Path) -> N
     assert both.meta["samples"] == 2 * (2 + 3) and both.meta["identities"] == 5
     alone = load_correction(alone_run / "prior_correction.safetensors")
     assert not np.allclose(alone.deltas, both.deltas)
+    _sums_add_up(alone_run, two, both, tmp_path)
     res = CliRunner().invoke(app, ["train", "--data", str(one), "--data", str(two), "--out",
                                    str(tmp_path / "r2")])
     assert isinstance(res.exception, InputError) and "only --model correction" in str(res.exception)
+
+
+def _sums_add_up(one_run: Path, two: Path, both, tmp_path: Path) -> None:
+    """Repeated --sums: a second build's pass joins the first's without running it again and
+    gives what one pass over both builds gives (``both``); a build's sums given twice are
+    refused."""
+    from typer.testing import CliRunner
+
+    from toporig_cli.cli.app import app
+    from toporig_cli.model.correction import SUMS_FILE
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["train", "--data", str(two), "--out", str(tmp_path / "two_run"),
+                              "--model", "correction"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["train", "--sums", str(one_run / SUMS_FILE), "--sums",
+                              str(tmp_path / "two_run" / SUMS_FILE), "--out",
+                              str(tmp_path / "merged"), "--model", "correction"])
+    assert res.exit_code == 0, res.output
+    merged = load_correction(tmp_path / "merged" / "prior_correction.safetensors")
+    assert merged.meta["samples"] == both.meta["samples"]
+    assert merged.meta["identities"] == both.meta["identities"]
+    np.testing.assert_allclose(merged.deltas, both.deltas, atol=1e-3 * np.abs(both.deltas).max())
+    for twice in (one_run, tmp_path / "run"):
+        res = runner.invoke(app, ["train", "--sums", str(one_run / SUMS_FILE), "--sums",
+                                  str(twice / SUMS_FILE), "--out", str(tmp_path / "x"),
+                                  "--model", "correction"])
+        assert isinstance(res.exception, WeightsError) and "again" in str(res.exception)
+        assert not (tmp_path / "x" / "prior_correction.safetensors").exists()
 
 
 def test_train_correction_keeps_its_sums_for_another_shrink(one_build, tmp_path: Path) -> None:

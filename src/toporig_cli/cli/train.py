@@ -64,10 +64,11 @@ def train_cli(
     shrink: Annotated[Optional[float], typer.Option(
         help="--model correction: pseudo-count of zero error added to every template point's "
              "mean (more: a smaller correction; default 300).", min=0.0)] = None,
-    sums: Annotated[Optional[Path], typer.Option(
+    sums: Annotated[Optional[list[Path]], typer.Option(
         help="--model correction: finish from the error sums of an earlier fit "
              "(RUN/correction_sums.safetensors) with another --shrink, instead of a pass "
-             "over --data.", exists=True, dir_okay=False)] = None,
+             "over --data; repeat to add up the fits of several builds.", exists=True,
+        dir_okay=False)] = None,
     select_on: Annotated[Optional[Path], typer.Option(
         "--select-on", help="--model correction: a build whose val split decides which controls "
                             "keep their correction (those that beat the prior alone on every "
@@ -116,7 +117,7 @@ def train_cli(
     if len(data) != 1:
         raise InputError(f"--model {model} trains on one --data folder (got {len(data)}); "
                          "only --model correction takes several")
-    if sums is not None or shrink is not None or select_on is not None:
+    if sums or shrink is not None or select_on is not None:
         raise InputError("--sums, --shrink and --select-on are for --model correction")
     cfg = TrainConfig(data=data[0], out=out, model=model, stage=stage, init=init, epochs=epochs, batch=batch,
                       vertex_budget=vertex_budget, width=width, dropout=dropout, lr=lr, device=device, seed=seed, threads=threads,
@@ -139,22 +140,24 @@ def train_cli(
 
 
 def _train_correction(data: list[Path], out: Path, jobs: int, shrink: float | None,
-                      sums: Path | None, select_on: Path | None) -> None:
+                      sums: list[Path] | None, select_on: Path | None) -> None:
     """--model correction: one pass over the training splits (the prior of every sample), its
-    sums kept beside the correction; or, with ``sums``, just the finish. Then, with
+    sums kept beside the correction; or, with ``sums`` (one or more, added up), just the
+    finish. Then, with
     ``select_on``, only the controls that beat the prior on its val split keep their rows."""
     from toporig_cli.data.dataset import DataDir
-    from toporig_cli.model.correction import FILE, SHRINK, SUMS_FILE, CorrectionFit
-    from toporig_cli.train.correction import accumulate_errors, check_distinct, select_controls
+    from toporig_cli.model.correction import FILE, SHRINK, SUMS_FILE
+    from toporig_cli.train.correction import (accumulate_errors, check_distinct, merge_sums,
+                                              select_controls)
 
-    if bool(data) == (sums is not None):
+    if bool(data) == bool(sums):
         raise InputError("--model correction needs --data (one or more) or --sums, not both")
     target = out / FILE
     if target.exists():
         raise InputError(f"{target} exists; remove it or pick another --out")
-    if sums is not None:
-        fit, meta = CorrectionFit.load(sums)
-        meta = dict(meta, sums=str(sums))
+    if sums:
+        fit, meta = merge_sums(sums)
+        meta = dict(meta, sums=",".join(str(p) for p in sums))
         out.mkdir(parents=True, exist_ok=True)
     else:
         builds = [DataDir(d) for d in data]

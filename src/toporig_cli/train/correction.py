@@ -78,7 +78,38 @@ def accumulate_errors(data: DataDir | Sequence[DataDir], split: str = "train",
     identities = sum(len({int(r["identity"]) for root, r in work if root == d.root})
                      for d in dirs)
     return fit, {"data": ",".join(str(d.root) for d in dirs), "split": split,
-                 "identities": identities, "template": bundled_template().name}
+                 "identities": identities, "template": bundled_template().name,
+                 "seeds": [d.manifest.get("settings", {}).get("seed") for d in dirs]}
+
+
+def merge_sums(paths: Sequence[Path]) -> tuple[CorrectionFit, dict]:
+    """The error sums of several earlier fits (``CorrectionFit.save`` files) added up, and their
+    meta: a new build's pass joins the earlier ones without running them again. Refuses a
+    build counted in two of them (the same folder or seed) and sums of another template."""
+    from toporig_cli.errors import WeightsError
+
+    fit, meta = CorrectionFit.load(paths[0])
+    roots = set(str(meta.get("data", "")).split(",")) - {""}
+    seeds = {s for s in meta.get("seeds", []) if s is not None}
+    for path in paths[1:]:
+        more, extra = CorrectionFit.load(path)
+        their_roots = set(str(extra.get("data", "")).split(",")) - {""}
+        their_seeds = {s for s in extra.get("seeds", []) if s is not None}
+        twice = sorted(roots & their_roots) + [f"seed {s}" for s in sorted(seeds & their_seeds)]
+        if twice:
+            raise WeightsError(f"{path}: counts {', '.join(twice)} again; give each build's "
+                               "sums once")
+        if more.controls != fit.controls or more.num.shape != fit.num.shape \
+                or extra.get("template") != meta.get("template"):
+            raise WeightsError(f"{path}: sums of other controls or another template than "
+                               f"{paths[0]}'s")
+        fit.merge(more)
+        roots |= their_roots
+        seeds |= their_seeds
+        meta = {**meta, "data": ",".join([meta.get("data", ""), extra.get("data", "")]),
+                "identities": meta.get("identities", 0) + extra.get("identities", 0),
+                "seeds": list(meta.get("seeds", [])) + list(extra.get("seeds", []))}
+    return fit, meta
 
 
 def select_controls(corr: TemplateCorrection, data: DataDir, split: str = "val",
