@@ -133,7 +133,8 @@ def test_train_correction_cli_writes_a_loadable_correction(one_build) -> None:
     assert not (run / "selection.json").exists()
     corr = load_correction(run / "prior_correction.safetensors")
     assert corr.meta["samples"] == 4  # 2 training identities x 2 streams
-    assert corr.deltas.shape == (len(LEARNED), len(bundled_template().vertices), 3)
+    head = int((bundled_template().group != LASHES).sum())  # lash cards: no rows of their own
+    assert corr.deltas.shape == (len(LEARNED), head, 3)
     assert np.abs(corr.deltas).max() > 0
     again = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(run), "--model",
                                      "correction"])

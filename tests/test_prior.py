@@ -185,6 +185,37 @@ def test_prior_error_on_a_remeshed_ict_identity(ict_dir) -> None:
     assert mae < maes[0]
 
 
+def test_bundled_correction_still_lowers_the_priors_error(ict_dir) -> None:
+    """The bundled correction adds back the prior's repeated error as the prior makes it
+    today: on three known remeshed ICT identities (landmarks detected and refined as `rig`
+    does), the corrected prior's mean MAE is below the prior's. A correction fitted on an older
+    prior fails this. It did before session 24's refit: 0.0834 mm against the prior's 0.0817.
+    The refit gives 0.0797."""
+    pytest.importorskip("mediapipe")
+    from toporig_cli.data.ict import load_ict
+    from toporig_cli.landmarks import detect_landmarks
+    from toporig_cli.model.correction import corrected_deltas
+    from toporig_cli.prior.refine import refine_points
+
+    ict = load_ict(ict_dir)
+    maes = np.zeros((3, 2))
+    for row, seed in enumerate((11, 12, 13)):
+        c = known_case(ict, seed)
+        sim, rf = c["sim"], c["rf"]
+        head = sim.apply(c["rv"])
+        lm = detect_landmarks(head, rf, up=sim.rotation @ [0, 1, 0],
+                              forward=sim.rotation @ [0, 0, 1])
+        p = transfer_expressions(head, rf, refine_points(head, rf, lm.points)[0],
+                                 controls.LEARNED)
+        for col, deltas in enumerate((p.deltas, corrected_deltas(p))):
+            maes[row, col] = np.nanmean(score(sim.inverse().apply_vectors(deltas), c["ref"],
+                                              c["to_mm"])["mae"])
+    print("prior / corrected MAE per case (mm):", maes.round(4).tolist())
+    prior, corrected = maes.mean(0)
+    assert corrected < prior, ("the bundled prior correction no longer lowers the prior's "
+                               "error: refit it (toporig train --model correction)")
+
+
 def test_short_training_beats_the_prior_on_validation(tmp_path) -> None:
     """`toporig train` (default --model toporig) on a tiny build: step 0 is the prior, and the
     best checkpoint's validation error ends below the prior's on every stream."""

@@ -29,8 +29,8 @@ from toporig_cli.prior.surface import at_points
 
 SHRINK = 300.0
 """Pseudo-count of zero error added to every template vertex's average: the bary weight of
-about a hundred heads' vertices (chosen on the built val split: 30 to 1000 all beat the prior,
-100 to 300 best)."""
+about a hundred heads' vertices. Chosen on the built val split: 200 to 800 all beat the prior
+on both streams; less helps ICT's own topology, more helps remeshed heads."""
 FILE = "prior_correction.safetensors"
 FORMAT = "toporig-prior-correction/1"
 SUMS_FILE = "correction_sums.safetensors"
@@ -145,6 +145,8 @@ class CorrectionFit:
     """Accumulates the prior's error over training heads onto the template's vertices."""
 
     def __init__(self, controls: tuple[str, ...], num_template_vertices: int) -> None:
+        """``num_template_vertices``: the template's first N vertices get a correction; points
+        matched on triangles past them (the lash cards) count for none."""
         self.controls = tuple(controls)
         self.num = np.zeros((len(controls), num_template_vertices, 3))
         self.den = np.zeros((len(controls), num_template_vertices))
@@ -158,8 +160,9 @@ class CorrectionFit:
             raise ValueError("the prior's controls differ from the fit's")
         err = prior.to_template.apply_vectors(np.asarray(reference, np.float64) - prior.deltas)
         corners = np.asarray(template_faces)[prior.face].ravel()  # (3V,)
-        w = prior.bary.ravel()
         n = self.num.shape[1]
+        w = np.where(corners < n, prior.bary.ravel(), 0.0)  # points past n (lash cards) add none
+        corners = np.minimum(corners, n - 1)
         den = np.bincount(corners, weights=w, minlength=n)
         for k in np.flatnonzero(supervised):
             wk = (w[:, None] * np.repeat(err[k], 3, axis=0))

@@ -2,7 +2,9 @@
 
 Every training sample's prior is computed from the landmarks detected on that sample's own
 mesh at build time, with ``rig``'s code path (``prior.expressions.transfer_expressions`` and
-the bundled template), so the correction learns the errors that happen at inference.
+the bundled template), so the correction learns the errors that happen at inference. It has to
+be refitted whenever the prior changes. A fit on an older prior adds back errors the prior no
+longer makes, and ``tests/test_prior.py`` checks that the bundled one still helps.
 
 ``select_controls`` keeps a control's row only where it beats the prior alone on validation
 on every stream, the rule the residual's checkpoints follow. Averaged over both streams, one
@@ -28,7 +30,7 @@ from toporig_cli.eval.metrics import MASK_MM, pair_error
 from toporig_cli.eval.protocol import split_records
 from toporig_cli.model.correction import SHRINK, CorrectionFit, TemplateCorrection
 from toporig_cli.prior.expressions import Prior, transfer_expressions
-from toporig_cli.prior.template import bundled_template
+from toporig_cli.prior.template import LASHES, bundled_template
 
 CHUNK = 8
 """Samples per worker task with ``jobs`` > 1 (progress is reported per task)."""
@@ -55,7 +57,7 @@ def accumulate_errors(data: DataDir | Sequence[DataDir], split: str = "train",
     dirs = [data] if isinstance(data, DataDir) else list(data)
     check_distinct(dirs)
     work = [(d.root, r) for d in dirs for r in split_records(d, split, limit)]
-    fit = CorrectionFit(LEARNED, len(bundled_template().vertices))
+    fit = CorrectionFit(LEARNED, corrected_vertices())
     done = 0
     if jobs <= 1:
         opened = {d.root: d for d in dirs}
@@ -110,6 +112,16 @@ def merge_sums(paths: Sequence[Path]) -> tuple[CorrectionFit, dict]:
                 "identities": meta.get("identities", 0) + extra.get("identities", 0),
                 "seeds": list(meta.get("seeds", [])) + list(extra.get("seeds", []))}
     return fit, meta
+
+
+def corrected_vertices() -> int:
+    """How many of the bundled template's vertices the correction covers: all but the lash
+    cards appended at its end, which take their motion from the lids (``prior.lashes``)."""
+    group = bundled_template().group
+    n = int((group != LASHES).sum())
+    if (group[n:] != LASHES).any():
+        raise ValueError("the template's lash cards are not at its end")
+    return n
 
 
 def select_controls(corr: TemplateCorrection, data: DataDir, split: str = "val",
@@ -184,7 +196,7 @@ def _add_sample(fit: CorrectionFit, data: DataDir, record: dict) -> None:
 
 def _fit_chunk(work: list[tuple[Path, dict]]) -> CorrectionFit:
     """One worker task: the sums of a few (data folder, record) samples."""
-    fit = CorrectionFit(LEARNED, len(bundled_template().vertices))
+    fit = CorrectionFit(LEARNED, corrected_vertices())
     opened = {root: DataDir(root) for root in {root for root, _ in work}}
     for root, record in work:
         _add_sample(fit, opened[root], record)
