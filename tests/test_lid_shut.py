@@ -85,3 +85,20 @@ def test_an_eye_the_front_view_barely_sees_is_left_alone():
     still = np.zeros((len(v), 3))
     assert shut_blinks({"eyeBlink_L": (still, np.zeros(3))}, {"eyeBlink_L": still}, [eye], v,
                        faces, eye.vertices, up, forward) == {}
+
+
+def test_only_the_columns_where_the_eye_still_shows_turn_further():
+    """``rebuild_blink`` scales up the turn where the eye still shows (and fades it over about
+    a column to each side), not across the lid: scaled everywhere, the middle of the example
+    head's lid came down past its lower lid to shut one corner."""
+    from toporig_cli.rig.lid_shut import COLUMN, _showing_columns
+
+    v, faces, eye = _open_eye()
+    view = front_view(eye, v, faces, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
+    columns = np.arange(-1.35, 1.36, COLUMN)
+    at = 3  # a corner column
+    w = _showing_columns(np.array([[columns[at], 0.0, 0.3]]), eye, view, columns)
+    assert w[at] == 1.0
+    assert 0.0 < w[at + 1] < 1.0 and 0.0 < w[at - 1] < 1.0
+    assert (w[at + 4:] < 1e-3).all()
+    assert _showing_columns(np.zeros((0, 3)), eye, view, columns).max() == 0.0

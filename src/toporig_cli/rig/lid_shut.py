@@ -131,19 +131,43 @@ def shut_blinks(held: dict[str, tuple[np.ndarray, np.ndarray]],
 def rebuild_blink(delta: np.ndarray, eye: Eye, vertices: np.ndarray, faces: np.ndarray,
                   view: FrontView, seen: np.ndarray, movable: np.ndarray) -> np.ndarray:
     """(V, 3) the blink ``delta`` with its upper lid turned down from neutral over the eye
-    (``turn_upper_lid``) and blended into ``delta`` where the turn fades; turned further, by the
-    next of ``TURN_SCALES``, while more than ``SHUT_SHARE`` of the ``seen`` (n, 3) neutral eye
-    points still show (the whole turn scaled, so the lid stretches evenly: turning the shut lid
-    again by what still showed tore it)."""
+    (``turn_upper_lid``) and blended into ``delta`` where the turn fades.
+
+    While more than ``SHUT_SHARE`` of the ``seen`` (n, 3) neutral eye points still show, the
+    turn is redone from neutral with the columns where they show (and, fading, their
+    neighbours) scaled to the next of ``TURN_SCALES``. The eye usually still shows toward one
+    corner only, and scaling every column brought the middle of the lid down past the lower lid.
+    One turn from neutral keeps the lid's stretch smooth; turning the shut lid again by what
+    still showed tore it."""
     v = vertices
     shape = opening(seen, eye, view)
-    for scale in TURN_SCALES:
+    scale = np.full(len(shape.angle), TURN_SCALES[0])
+    for step, nxt in zip(TURN_SCALES, TURN_SCALES[1:] + (None,)):
         turned, weight = turn_upper_lid(v, eye, view, replace(shape, angle=scale * shape.angle),
                                         movable)
         d = weight[:, None] * (turned - v) + (1.0 - weight[:, None]) * np.asarray(delta, float)
-        if len(seen_eye(v + d, faces, view)) <= SHUT_SHARE * len(seen):
+        still = seen_eye(v + d, faces, view)
+        if nxt is None or len(still) <= SHUT_SHARE * len(seen):
             break
+        scale = np.maximum(scale, step + (nxt - step) * _showing_columns(still, eye, view,
+                                                                         shape.columns))
     return d.astype(np.float32)
+
+
+def _showing_columns(points: np.ndarray, eye: Eye, view: FrontView, columns: np.ndarray
+                     ) -> np.ndarray:
+    """(C,) in [0, 1]: 1 in the columns where eye ``points`` (n, 3) still show, fading over
+    about a column to each side (a hard step in the turn sheared the lid)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    r = float(eye.radius)
+    edges = np.r_[columns - 0.5 * COLUMN, columns[-1] + 0.5 * COLUMN]
+    col = np.clip(np.digitize((points - eye.center) @ view.lateral / r, edges) - 1, 0,
+                  len(columns) - 1)
+    shows = np.zeros(len(columns))
+    shows[col] = 1.0
+    peak = gaussian_filter1d(np.eye(1, 9, 4)[0], 1.0, mode="constant")[4]  # one column's own
+    return np.clip(gaussian_filter1d(shows, 1.0, mode="constant") / peak, 0.0, 1.0)
 
 
 def front_view(eye: Eye, vertices: np.ndarray, faces: np.ndarray, up: np.ndarray,
