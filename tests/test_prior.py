@@ -190,7 +190,7 @@ def test_bundled_correction_still_lowers_the_priors_error(ict_dir) -> None:
     today: on three known remeshed ICT identities (landmarks detected and refined as `rig`
     does), the corrected prior's mean MAE is below the prior's. A correction fitted on an older
     prior fails this. It did before session 24's refit: 0.0834 mm against the prior's 0.0817.
-    The refit gives 0.0797."""
+    The refit gives 0.0797; the 544-identity fit of session 25 0.0788."""
     pytest.importorskip("mediapipe")
     from toporig_cli.data.ict import load_ict
     from toporig_cli.landmarks import detect_landmarks
